@@ -1,0 +1,31 @@
+# The two commands of the README: `make demo` (the main job) and `make test`.
+# Each makes its own virtual environment and installs what it needs.
+PYTHON ?= python3
+VENV ?= .venv
+BIN := $(VENV)/bin
+# A CPU build of torch; a bare `torch` requirement would pull a multi-GB CUDA build.
+TORCH_SPEC ?= torch==2.13.0
+
+.PHONY: demo test lint bench clean
+
+$(BIN)/skena-bench: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet "$(TORCH_SPEC)"
+	$(BIN)/pip install --quiet -e ".[test]"
+	touch $@
+
+demo: $(BIN)/skena-bench
+	$(BIN)/skena-bench rollout --agent expert --episodes 5 --out runs/demo.json
+
+test: $(BIN)/skena-bench
+	$(BIN)/python -m pytest -q
+
+lint: $(BIN)/skena-bench
+	$(BIN)/ruff check skena_bench tests benchmarks
+	$(BIN)/ruff format --check skena_bench tests benchmarks
+
+bench: $(BIN)/skena-bench
+	$(BIN)/skena-bench bench
+
+clean:
+	rm -rf $(VENV) runs

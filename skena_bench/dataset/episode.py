@@ -1,0 +1,67 @@
+"""The episode type shared by the environment, the dataset and the runner."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One navigation task: a scene, a start pose and a goal."""
+
+    episode_id: str
+    """Unique within its split, e.g. ``proc-00017:000042``."""
+    scene_id: str
+    """Name of the scene (``Scene.name``)."""
+    start_position: tuple[float, float]
+    """Agent centre at the start, world metres."""
+    start_heading: float
+    """Start heading, radians, world frame (0 along +x, counter-clockwise)."""
+    goal_position: tuple[float, float]
+    """Goal point, world metres."""
+    geodesic_distance: float
+    """Shortest-path distance from start to goal for the agent's radius, metres."""
+    euclidean_distance: float
+    """Straight-line start-goal distance, metres."""
+    rooms: tuple[int, ...] = ()
+    """Ids of the rooms the shortest path crosses, in order."""
+    scene_seed: int | None = None
+    """Seed of the procedural scene (None for imported scenes)."""
+    split: str | None = None
+    """Dataset split, or None for freshly sampled episodes."""
+    info: dict[str, Any] = field(default_factory=dict)
+    """Anything else (sketch style, generator versions, ...)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "episode_id": self.episode_id,
+            "scene_id": self.scene_id,
+            "start_position": [round(v, 6) for v in self.start_position],
+            "start_heading": round(self.start_heading, 6),
+            "goal_position": [round(v, 6) for v in self.goal_position],
+            "geodesic_distance": round(self.geodesic_distance, 6),
+            "euclidean_distance": round(self.euclidean_distance, 6),
+            "rooms": list(self.rooms),
+            "scene_seed": self.scene_seed,
+            "split": self.split,
+            "info": self.info,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Episode:
+        """Inverse of ``to_dict``."""
+        return cls(
+            episode_id=d["episode_id"],
+            scene_id=d["scene_id"],
+            start_position=(float(d["start_position"][0]), float(d["start_position"][1])),
+            start_heading=float(d["start_heading"]),
+            goal_position=(float(d["goal_position"][0]), float(d["goal_position"][1])),
+            geodesic_distance=float(d["geodesic_distance"]),
+            euclidean_distance=float(d["euclidean_distance"]),
+            rooms=tuple(int(r) for r in d.get("rooms", ())),
+            scene_seed=d.get("scene_seed"),
+            split=d.get("split"),
+            info=dict(d.get("info", {})),
+        )

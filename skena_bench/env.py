@@ -1,0 +1,343 @@
+"""The SkeNa gymnasium environment (SPEC sections 1-2), registered as ``skena/SkeNa-v1``."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections import OrderedDict
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from skena_bench.config import OdometryNoise, RendererName, TaskConfig
+from skena_bench.dataset.episode import Episode
+from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
+from skena_bench.metrics import EpisodeMeasure
+from skena_bench.nav.expert import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
+from skena_bench.scenes.procedural import generate_apartment
+from skena_bench.scenes.types import Scene
+from skena_bench.sim.camera import Camera
+from skena_bench.sim.world import World
+from skena_bench.sketch.topdown import View, draw_layout, draw_markers, layout_sketch
+
+ACTION_NAMES = {STOP: "STOP", MOVE_FORWARD: "MOVE_FORWARD", TURN_LEFT: "TURN_LEFT", TURN_RIGHT: "TURN_RIGHT"}
+POSE_LIMIT = 1000.0
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """The training reward (not part of the task: metrics never read it)."""
+
+    progress: float = 1.0
+    """Reward per metre of geodesic distance gained toward the goal."""
+    success: float = 10.0
+    """Bonus for a successful STOP."""
+    slack: float = -0.01
+    """Reward added every step."""
+    collision: float = 0.0
+    """Reward added on a blocked move (use a negative value to penalise)."""
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped into [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+class _SceneCache:
+    """Scenes by seed, generated on first use and kept in a small LRU."""
+
+    def __init__(self, max_scenes: int = 8):
+        self.max_scenes = max_scenes
+        self._scenes: OrderedDict[int, Scene] = OrderedDict()
+
+    def get(self, seed: int) -> Scene:
+        if seed in self._scenes:
+            self._scenes.move_to_end(seed)
+        else:
+            self._scenes[seed] = generate_apartment(seed)
+            while len(self._scenes) > self.max_scenes:
+                self._scenes.popitem(last=False)
+        return self._scenes[seed]
+
+
+class SkeNaEnv(gym.Env):
+    """Sketch-map navigation in a static PyBullet world.
+
+    Observations are a ``Dict`` of ``depth``, optional ``rgb``, the ``sketch`` image
+    with its marker coordinates and start heading, and odometry ``pose``. Actions
+    are ``0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT``. STOP ends the episode
+    (``terminated``); reaching ``max_steps`` truncates it. The final ``info`` holds
+    the episode's metrics (``success``, ``spl``, ``soft_spl``, ``dtg``, ...).
+
+    With no ``split`` every ``reset`` samples a fresh episode in one of the
+    procedural ``scene_seeds`` (the 60 seen scenes by default); pass
+    ``options={"episode": Episode, "scene": Scene}`` to play a given episode.
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
+
+    def __init__(
+        self,
+        split: str | None = None,
+        renderer: RendererName = "tiny",
+        resolution: int | tuple[int, int] = 128,
+        rgb: bool = False,
+        sketch_size: int = 256,
+        odometry_noise: OdometryNoise | None = None,
+        task: TaskConfig | None = None,
+        scene_seeds: Sequence[int] | None = None,
+        constraints: EpisodeConstraints | None = None,
+        reward: RewardConfig | None = None,
+        render_mode: str | None = None,
+    ):
+        if split is not None:
+            raise ValueError(
+                f"unknown split {split!r}: no dataset splits are installed yet; "
+                "use split=None to sample fresh episodes in procedural scenes"
+            )
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode={render_mode!r}; supported: {self.metadata['render_modes']}")
+        base = task or TaskConfig()
+        width, height = (resolution, resolution) if isinstance(resolution, int) else resolution
+        self.task = dataclasses.replace(
+            base.with_resolution(width, height),
+            rgb=rgb or base.rgb,
+            sketch_size=sketch_size,
+            odometry_noise=odometry_noise or base.odometry_noise,
+        )
+        self.renderer = renderer
+        self.render_mode = render_mode
+        self.scene_seeds = tuple(int(s) for s in (scene_seeds if scene_seeds is not None else SEEN_SCENE_SEEDS))
+        if not self.scene_seeds:
+            raise ValueError("scene_seeds is empty; give at least one procedural scene seed")
+        self.constraints = constraints or EpisodeConstraints()
+        self.reward_config = reward or RewardConfig()
+        self._scenes = _SceneCache()
+        self._geodesics = GeodesicCache()
+        self._world: World | None = None
+        self._camera: Camera | None = None
+        self._episode: Episode | None = None
+        self._done = True
+        self._episode_count = 0
+
+        cam = self.task.camera
+        obs = {
+            "depth": spaces.Box(cam.min_depth, cam.max_depth, (cam.image_height, cam.width, 1), np.float32),
+            "sketch": spaces.Box(0, 255, (self.task.sketch_size, self.task.sketch_size, 3), np.uint8),
+            "sketch_start": spaces.Box(0.0, 1.0, (2,), np.float32),
+            "sketch_goal": spaces.Box(0.0, 1.0, (2,), np.float32),
+            "sketch_heading": spaces.Box(-math.pi, math.pi, (1,), np.float32),
+            "pose": spaces.Box(
+                np.array([-POSE_LIMIT, -POSE_LIMIT, -math.pi], np.float32),
+                np.array([POSE_LIMIT, POSE_LIMIT, math.pi], np.float32),
+                dtype=np.float32,
+            ),
+        }
+        if self.task.rgb:
+            obs["rgb"] = spaces.Box(0, 255, (cam.image_height, cam.width, 3), np.uint8)
+        self.observation_space = spaces.Dict(obs)
+        self.action_space = spaces.Discrete(4)
+
+    # -- episode set-up --------------------------------------------------
+    @property
+    def episode(self) -> Episode | None:
+        """The current episode."""
+        return self._episode
+
+    @property
+    def scene(self) -> Scene | None:
+        """The current scene."""
+        return self._world.scene if self._world is not None else None
+
+    @property
+    def world(self) -> World | None:
+        """The current PyBullet world."""
+        return self._world
+
+    @property
+    def geodesic(self) -> GeodesicField:
+        """The distance field toward the current goal."""
+        return self._field
+
+    def _load_scene(self, scene: Scene) -> None:
+        """Build the world for ``scene`` unless it is already loaded (bodies are reused across episodes)."""
+        if self._world is not None and self._world.scene.content_hash() == scene.content_hash():
+            return
+        if self._world is not None:
+            self._world.close()
+        self._world = World(scene, self.task)
+        self._camera = Camera(self._world.client, self.task.camera, self.renderer)
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        options = options or {}
+        if "episode" in options:
+            episode: Episode = options["episode"]
+            scene = options.get("scene") or (
+                self._scenes.get(episode.scene_seed) if episode.scene_seed is not None else None
+            )
+            if scene is None:
+                raise ValueError(f"episode {episode.episode_id} has no scene_seed; pass options={{'scene': Scene}}")
+        else:
+            scene_seed = self.scene_seeds[int(self.np_random.integers(len(self.scene_seeds)))]
+            scene = self._scenes.get(scene_seed)
+            grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
+            episode = sample_episode(
+                scene,
+                grid,
+                self.np_random,
+                episode_id=f"{scene.name}:fresh{self._episode_count:06d}",
+                constraints=self.constraints,
+                cache=self._geodesics,
+            )
+        self._load_scene(scene)
+        self._episode_count += 1
+        self._episode = episode
+        t = self.task
+        self._grid = scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
+        self._field = self._geodesics.field(self._grid, episode.goal_position)
+        self._x, self._y = episode.start_position
+        self._turns = 0
+        self._odom = np.zeros(3, dtype=np.float64)
+        self._trajectory = [(self._x, self._y)]
+        self._distance = self._field.distance(self._x, self._y)
+        self._measure = EpisodeMeasure(
+            geodesic_distance=episode.geodesic_distance,
+            success_distance=t.success_distance,
+            thresholds=t.success_thresholds,
+            distance_to_goal=self._distance,
+        )
+        sketch = layout_sketch(scene, episode, t.sketch_size)
+        self._sketch_obs = {
+            "sketch": sketch.image,
+            "sketch_start": np.clip(sketch.start, 0.0, 1.0),
+            "sketch_goal": np.clip(sketch.goal, 0.0, 1.0),
+            "sketch_heading": np.array([sketch.heading], dtype=np.float32),
+        }
+        self._done = False
+        return self._observation(), self._info(collided=False)
+
+    # -- dynamics --------------------------------------------------------
+    @property
+    def yaw(self) -> float:
+        """True heading, radians, world frame."""
+        assert self._episode is not None
+        n = self.task.turns_per_revolution
+        return self._episode.start_heading + 2 * math.pi * (self._turns % n) / n
+
+    @property
+    def position(self) -> tuple[float, float]:
+        """True agent centre, world metres."""
+        return self._x, self._y
+
+    def step(self, action):
+        if self._done:
+            raise RuntimeError("step() called on a finished episode; call reset() first")
+        try:
+            a = int(action)
+        except (TypeError, ValueError):
+            a = -1
+        if a not in ACTION_NAMES or np.ndim(action) != 0:
+            raise ValueError(
+                f"invalid action {action!r}; SkeNa actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
+            )
+        t = self.task
+        moved, collided = 0.0, False
+        noise = t.odometry_noise
+        if a == MOVE_FORWARD:
+            nx = self._x + t.forward_step * math.cos(self.yaw)
+            ny = self._y + t.forward_step * math.sin(self.yaw)
+            assert self._world is not None
+            if self._world.path_collides(self._x, self._y, nx, ny):
+                collided = True
+            else:
+                self._x, self._y = nx, ny
+                moved = t.forward_step
+                self._trajectory.append((nx, ny))
+                self._integrate_odometry(moved, 0.0, noise)
+        elif a in (TURN_LEFT, TURN_RIGHT):
+            sign = 1 if a == TURN_LEFT else -1
+            self._turns += sign
+            self._integrate_odometry(0.0, sign * math.radians(t.turn_degrees), noise)
+        previous = self._distance
+        self._distance = self._field.distance(self._x, self._y)
+        self._measure.update(moved, collided, self._distance, stopped=a == STOP)
+        terminated = a == STOP
+        truncated = not terminated and self._measure.steps >= t.max_steps
+        r = self.reward_config
+        reward = r.progress * (previous - self._distance) + r.slack + (r.collision if collided else 0.0)
+        info = self._info(collided)
+        if terminated or truncated:
+            self._done = True
+            result = self._measure.result()
+            info.update(result)
+            reward += r.success * result["success"]
+        return self._observation(), float(reward), terminated, truncated, info
+
+    def _integrate_odometry(self, forward: float, turn: float, noise: OdometryNoise) -> None:
+        """Dead-reckoned pose in the start frame (exact unless a noise model is set)."""
+        if noise.enabled:
+            if forward:
+                forward += float(self.np_random.normal(0.0, noise.forward_sigma))
+                turn += float(self.np_random.normal(0.0, noise.turn_sigma))
+            elif turn:
+                turn += float(self.np_random.normal(0.0, noise.turn_sigma))
+        x, y, yaw = self._odom
+        self._odom = np.array([x + forward * math.cos(yaw), y + forward * math.sin(yaw), wrap_angle(yaw + turn)])
+
+    def true_relative_pose(self) -> np.ndarray:
+        """Noise-free pose relative to the start: (x forward, y left, yaw)."""
+        assert self._episode is not None
+        sx, sy = self._episode.start_position
+        h0 = self._episode.start_heading
+        dx, dy = self._x - sx, self._y - sy
+        return np.array(
+            [math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy, wrap_angle(self.yaw - h0)]
+        )
+
+    # -- observations ----------------------------------------------------
+    def _observation(self) -> dict[str, np.ndarray]:
+        assert self._camera is not None
+        frame = self._camera.render(self._x, self._y, self.yaw, rgb=self.task.rgb)
+        pose = self._odom if self.task.odometry_noise.enabled else self.true_relative_pose()
+        pose = np.clip(pose, self.observation_space["pose"].low, self.observation_space["pose"].high)
+        obs = {"depth": frame.depth, **self._sketch_obs, "pose": pose.astype(np.float32)}
+        if self.task.rgb:
+            obs["rgb"] = frame.rgb
+        return obs
+
+    def _info(self, collided: bool) -> dict[str, Any]:
+        assert self._episode is not None
+        return {
+            "episode_id": self._episode.episode_id,
+            "scene_id": self._episode.scene_id,
+            "collided": collided,
+            "distance_to_goal": self._distance,
+            "position": self.position,
+            "heading": wrap_angle(self.yaw),
+        }
+
+    def render(self) -> np.ndarray | None:
+        """``rgb_array``: the true layout top-down with the path walked so far."""
+        if self.render_mode != "rgb_array" or self._world is None or self._episode is None:
+            return None
+        scene = self._world.scene
+        view = View.fit(scene.bounds(), 512)
+        img = draw_layout(scene, view, furniture=True)
+        cols, rows = view.px(*np.asarray(self._trajectory).T)
+        pts = np.stack([cols, rows], axis=1).round().astype(np.int32)
+        import cv2
+
+        cv2.polylines(img, [pts], False, (230, 120, 20), 2, lineType=cv2.LINE_AA)
+        draw_markers(img, view, self._episode)
+        return img
+
+    def close(self) -> None:
+        if self._world is not None:
+            self._world.close()
+            self._world = None

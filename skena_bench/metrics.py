@@ -1,0 +1,128 @@
+"""SkeNa metrics (SPEC section 3): each formula in one place, then aggregates with 95 % CIs."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import stats
+
+PERCENT_METRICS = ("success", "spl", "soft_spl")
+"""Metrics reported in percent, as in the paper."""
+
+
+def _check_distance(d0: float) -> None:
+    if not d0 > 0:
+        raise ValueError(f"geodesic start-goal distance must be positive, got {d0}")
+
+
+def success(called_stop: bool, distance_to_goal: float, threshold: float) -> float:
+    """1.0 when STOP was called within ``threshold`` metres (geodesic) of the goal, else 0.0."""
+    return float(bool(called_stop) and distance_to_goal <= threshold)
+
+
+def spl(success_value: float, geodesic_distance: float, path_length: float) -> float:
+    """Success weighted by path length: ``S * d0 / max(d0, L)``."""
+    _check_distance(geodesic_distance)
+    return success_value * geodesic_distance / max(geodesic_distance, path_length)
+
+
+def soft_spl(geodesic_distance: float, final_distance: float, path_length: float) -> float:
+    """``max(0, 1 - dT / d0) * d0 / max(d0, L)``: progress toward the goal, weighted by efficiency."""
+    _check_distance(geodesic_distance)
+    progress = max(0.0, 1.0 - final_distance / geodesic_distance)
+    return progress * geodesic_distance / max(geodesic_distance, path_length)
+
+
+@dataclass
+class EpisodeMeasure:
+    """Accumulates one episode's walk; ``result`` gives the per-episode record of SPEC section 3."""
+
+    geodesic_distance: float
+    success_distance: float = 1.0
+    thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
+    steps: int = 0
+    path_length: float = 0.0
+    collisions: int = 0
+    called_stop: bool = False
+    distance_to_goal: float = field(default=math.nan)
+
+    def __post_init__(self) -> None:
+        _check_distance(self.geodesic_distance)
+        if math.isnan(self.distance_to_goal):
+            self.distance_to_goal = self.geodesic_distance
+
+    def update(self, moved: float, collided: bool, distance_to_goal: float, stopped: bool = False) -> None:
+        """Record one step: metres actually moved, whether it collided, the new geodesic distance."""
+        self.steps += 1
+        self.path_length += moved
+        self.collisions += int(collided)
+        self.distance_to_goal = distance_to_goal
+        self.called_stop = self.called_stop or stopped
+
+    def result(self) -> dict[str, Any]:
+        """success, spl, soft_spl, dtg and the rest of the episode's record."""
+        s = success(self.called_stop, self.distance_to_goal, self.success_distance)
+        return {
+            "success": s,
+            "spl": spl(s, self.geodesic_distance, self.path_length),
+            "soft_spl": soft_spl(self.geodesic_distance, self.distance_to_goal, self.path_length),
+            "dtg": self.distance_to_goal,
+            "geodesic_distance": self.geodesic_distance,
+            "path_length": self.path_length,
+            "steps": self.steps,
+            "collisions": self.collisions,
+            "called_stop": self.called_stop,
+            "success_at": {f"{t:g}": success(self.called_stop, self.distance_to_goal, t) for t in self.thresholds},
+        }
+
+
+def mean_ci(values: Sequence[float], confidence: float = 0.95) -> dict[str, float | None]:
+    """Mean and the half-width of a Student-t confidence interval (None below two values)."""
+    x = np.asarray(values, dtype=np.float64)
+    if x.size == 0:
+        raise ValueError("cannot aggregate zero episodes")
+    mean = float(x.mean())
+    if x.size < 2:
+        return {"mean": mean, "ci95": None}
+    sem = float(x.std(ddof=1) / math.sqrt(x.size))
+    half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * sem)
+    return {"mean": mean, "ci95": half}
+
+
+def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
+    """Aggregates over per-episode records: mean and 95 % CI of each metric, and the count.
+
+    success, spl and soft_spl come out in percent, dtg and path_length in metres.
+    """
+    if not records:
+        raise ValueError("cannot aggregate zero episodes")
+    out: dict[str, Any] = {"episodes": len(records)}
+    for key in ("success", "spl", "soft_spl", "dtg", "path_length", "steps", "collisions"):
+        scale = 100.0 if key in PERCENT_METRICS else 1.0
+        stat = mean_ci([float(r[key]) * scale for r in records])
+        out[key] = stat
+    thresholds = records[0]["success_at"].keys()
+    out["success_at"] = {t: mean_ci([100.0 * float(r["success_at"][t]) for r in records]) for t in thresholds}
+    return out
+
+
+def format_table(agg: Mapping[str, Any]) -> str:
+    """The paper's four numbers (SR, SPL, SoftSPL in %, DTG in m) with their CIs, as text."""
+
+    def cell(stat: Mapping[str, Any], unit: str) -> str:
+        ci = stat["ci95"]
+        return f"{stat['mean']:.2f}{unit}" + (f" ± {ci:.2f}" if ci is not None else "")
+
+    rows = [
+        ("SR", cell(agg["success"], " %")),
+        ("SPL", cell(agg["spl"], " %")),
+        ("SoftSPL", cell(agg["soft_spl"], " %")),
+        ("DTG", cell(agg["dtg"], " m")),
+        ("episodes", str(agg["episodes"])),
+    ]
+    width = max(len(k) for k, _ in rows)
+    return "\n".join(f"{k:<{width}}  {v}" for k, v in rows)

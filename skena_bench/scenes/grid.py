@@ -1,0 +1,170 @@
+"""Rasterise a scene at agent height into an occupancy grid and a navigability grid."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import trimesh
+from scipy import ndimage
+
+from skena_bench.scenes.types import Scene
+
+FLOOR_CLEARANCE = 0.02
+"""Geometry lying entirely below this height (floor tiles, rugs) does not block the agent."""
+
+
+@dataclass(frozen=True, eq=False)
+class NavGrid:
+    """A top-down grid over a scene. Row index is y, column index is x.
+
+    Cell ``(row, col)`` covers ``[x0 + col*cell, x0 + (col+1)*cell) x [y0 + row*cell, ...)``.
+    """
+
+    x0: float
+    y0: float
+    cell: float
+    radius: float
+    """Agent radius the free space was eroded by."""
+    occupied: np.ndarray
+    """bool (H, W): the cell overlaps geometry at agent height, or lies outside every room."""
+    navigable: np.ndarray
+    """bool (H, W): an agent centred in the cell touches nothing."""
+    clearance: np.ndarray
+    """float32 (H, W): a lower bound on the distance from the cell centre to geometry, metres."""
+    room_ids: np.ndarray
+    """int16 (H, W): id of the room containing the cell centre, -1 for none."""
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, cols)."""
+        return self.navigable.shape  # type: ignore[return-value]
+
+    def to_cell(self, x: float, y: float) -> tuple[int, int]:
+        """(row, col) of the cell containing world point (x, y); may lie outside the grid."""
+        return int(math.floor((y - self.y0) / self.cell)), int(math.floor((x - self.x0) / self.cell))
+
+    def to_world(self, row: int | np.ndarray, col: int | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World (x, y) of cell centres."""
+        return self.x0 + (np.asarray(col) + 0.5) * self.cell, self.y0 + (np.asarray(row) + 0.5) * self.cell
+
+    def in_bounds(self, row: int, col: int) -> bool:
+        """Whether (row, col) is a cell of the grid."""
+        return 0 <= row < self.navigable.shape[0] and 0 <= col < self.navigable.shape[1]
+
+    def is_navigable(self, x: float, y: float) -> bool:
+        """Whether the agent may stand centred at world point (x, y)."""
+        row, col = self.to_cell(x, y)
+        return self.in_bounds(row, col) and bool(self.navigable[row, col])
+
+    def room_at(self, x: float, y: float) -> int:
+        """Id of the room containing (x, y), -1 outside rooms."""
+        row, col = self.to_cell(x, y)
+        return int(self.room_ids[row, col]) if self.in_bounds(row, col) else -1
+
+
+def _box_cells(grid_x0: float, grid_y0: float, cell: float, shape: tuple[int, int], box) -> tuple[slice, slice]:
+    """Row/col slices of every cell the box's footprint overlaps (conservative)."""
+    c0 = max(0, int(math.floor((box.x0 - grid_x0) / cell)))
+    c1 = min(shape[1], int(math.ceil((box.x1 - grid_x0) / cell)))
+    r0 = max(0, int(math.floor((box.y0 - grid_y0) / cell)))
+    r1 = min(shape[0], int(math.ceil((box.y1 - grid_y0) / cell)))
+    return slice(r0, r1), slice(c0, c1)
+
+
+def _to_pixels(points: np.ndarray, x0: float, y0: float, cell: float) -> np.ndarray:
+    """World (x, y) to fractional pixel coordinates (col, row) for cv2, with 4 bits of subpixel."""
+    px = (points - np.array([x0, y0])) / cell - 0.5
+    return np.round(px * 16).astype(np.int32)
+
+
+def occupancy_slice(scene: Scene, cell: float, z_low: float, z_high: float, margin: float = 0.5):
+    """Occupancy of the horizontal slab ``z_low..z_high``: (occupied, inside_rooms, x0, y0).
+
+    ``occupied`` marks every cell whose footprint overlaps geometry in the slab; boxes
+    are rasterised exactly, meshes by the footprint of the triangles in the slab
+    plus their filled cross-sections. ``inside_rooms`` marks
+    cells whose centre lies in some room polygon (all True when the scene has no rooms).
+    """
+    xmin, ymin, xmax, ymax = scene.bounds()
+    x0, y0 = xmin - margin, ymin - margin
+    shape = (int(math.ceil((ymax + margin - y0) / cell)), int(math.ceil((xmax + margin - x0) / cell)))
+    occupied = np.zeros(shape, dtype=bool)
+    for box in (*scene.walls, *scene.obstacles):
+        if box.z1 > z_low and box.z0 < z_high:
+            occupied[_box_cells(x0, y0, cell, shape, box)] = True
+    if scene.meshes:
+        canvas = np.zeros(shape, dtype=np.uint8)
+        for mesh in scene.meshes:
+            _rasterise_mesh(canvas, mesh, z_low, z_high, x0, y0, cell)
+        occupied |= canvas.astype(bool)
+    if scene.rooms:
+        inside = np.zeros(shape, dtype=np.uint8)
+        for room in scene.rooms:
+            cv2.fillPoly(inside, [_to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
+        inside_rooms = inside.astype(bool)
+    else:
+        inside_rooms = np.ones(shape, dtype=bool)
+    return occupied, inside_rooms, x0, y0
+
+
+def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: float, y0: float, cell: float) -> None:
+    """Paint a mesh's footprint in the slab: triangles crossing it, and closed cross-sections filled."""
+    tri = mesh.vertices[mesh.faces]
+    z = tri[:, :, 2]
+    hit = (z.max(axis=1) > z_low) & (z.min(axis=1) < z_high)
+    polys = [_to_pixels(t[:, :2], x0, y0, cell) for t in tri[hit]]
+    if polys:
+        cv2.fillPoly(canvas, polys, 1, lineType=cv2.LINE_8, shift=4)
+        cv2.polylines(canvas, polys, True, 1, lineType=cv2.LINE_8, shift=4)
+    # Vertical faces only paint outlines; slicing at a few heights fills solid interiors
+    # (one fillPoly call per slice uses even-odd filling, so a wall's annulus stays hollow).
+    tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
+    for height in np.linspace(z_low, z_high, 5)[1:-1]:
+        section = tm.section(plane_origin=(0.0, 0.0, float(height)), plane_normal=(0.0, 0.0, 1.0))
+        if section is None:
+            continue
+        loops = [_to_pixels(np.asarray(d)[:, :2], x0, y0, cell) for d in section.discrete]
+        closed = [lp for lp, d in zip(loops, section.discrete) if np.allclose(d[0], d[-1])]
+        if closed:
+            cv2.fillPoly(canvas, closed, 1, lineType=cv2.LINE_8, shift=4)
+        cv2.polylines(canvas, loops, False, 1, lineType=cv2.LINE_8, shift=4)
+
+
+def room_id_raster(scene: Scene, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
+    """int16 raster of room ids (-1 outside every room)."""
+    ids = np.full(shape, -1, dtype=np.int16)
+    for room in scene.rooms:
+        mask = np.zeros(shape, dtype=np.uint8)
+        cv2.fillPoly(mask, [_to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
+        ids[mask.astype(bool)] = room.id
+    return ids
+
+
+def navigability_grid(scene: Scene, radius: float = 0.18, cell: float = 0.05, height: float = 0.88) -> NavGrid:
+    """The scene's navigability grid: free space at agent height eroded by the agent radius.
+
+    Conservative by construction, so a grid-navigable cell centre is collision-free
+    in the PyBullet world: occupied cells cover every cell the geometry touches, and
+    a cell is navigable only when its centre is ``radius`` plus half a cell diagonal
+    away from every occupied cell centre.
+    """
+    if cell <= 0 or radius < 0:
+        raise ValueError(f"need cell > 0 and radius >= 0, got cell={cell}, radius={radius}")
+    occupied, inside, x0, y0 = occupancy_slice(scene, cell, FLOOR_CLEARANCE, height)
+    blocked = occupied | ~inside
+    clearance = ndimage.distance_transform_edt(~blocked) * cell - cell * math.sqrt(2) / 2
+    navigable = clearance >= radius
+    room_ids = room_id_raster(scene, blocked.shape, x0, y0, cell)
+    return NavGrid(
+        x0=x0,
+        y0=y0,
+        cell=cell,
+        radius=radius,
+        occupied=blocked,
+        navigable=navigable,
+        clearance=clearance.astype(np.float32),
+        room_ids=room_ids,
+    )

@@ -1,0 +1,283 @@
+"""The ``Scene`` type: static geometry, rooms and colours, with no simulator in it.
+
+A scene is what every later stage reads: the PyBullet world builds its collision
+bodies from it, the navigability grid is rasterised from it, the sketch pipeline
+draws its rooms. Procedural apartments fill ``walls``/``obstacles`` with boxes;
+scenes imported from real scans carry ``meshes`` instead (or as well).
+"""
+
+from __future__ import annotations
+
+import gzip
+import hashlib
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from skena_bench.scenes.grid import NavGrid
+
+Color = tuple[float, float, float]
+SCENE_FORMAT_VERSION = 1
+
+
+def _r(value: float) -> float:
+    """Round for serialisation so hashes do not depend on the last float bit."""
+    return round(float(value), 6)
+
+
+@dataclass(frozen=True)
+class Box:
+    """An axis-aligned solid block: a wall piece or a piece of furniture."""
+
+    x0: float
+    y0: float
+    z0: float
+    x1: float
+    y1: float
+    z1: float
+    color: Color = (0.8, 0.8, 0.8)
+    """RGB in [0, 1], used by the RGB camera."""
+    label: str = "wall"
+    """What the block is ("wall", "bed", "wardrobe", ...)."""
+
+    def __post_init__(self) -> None:
+        if not (self.x1 > self.x0 and self.y1 > self.y0 and self.z1 > self.z0):
+            raise ValueError(f"degenerate box {self}: every max corner must exceed its min corner")
+
+    @property
+    def half_extents(self) -> tuple[float, float, float]:
+        """Half sizes along x, y, z."""
+        return ((self.x1 - self.x0) / 2, (self.y1 - self.y0) / 2, (self.z1 - self.z0) / 2)
+
+    @property
+    def center(self) -> tuple[float, float, float]:
+        """Centre point."""
+        return ((self.x0 + self.x1) / 2, (self.y0 + self.y1) / 2, (self.z0 + self.z1) / 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "min": [_r(self.x0), _r(self.y0), _r(self.z0)],
+            "max": [_r(self.x1), _r(self.y1), _r(self.z1)],
+            "color": [_r(c) for c in self.color],
+            "label": self.label,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Box:
+        """Inverse of ``to_dict``."""
+        return cls(*d["min"], *d["max"], color=tuple(d["color"]), label=d["label"])
+
+
+@dataclass(frozen=True)
+class Room:
+    """A room: an id, a type ("kitchen", ...) and its floor polygon (counter-clockwise, metres)."""
+
+    id: int
+    type: str
+    polygon: tuple[tuple[float, float], ...]
+    floor_color: Color = (0.6, 0.55, 0.5)
+    wall_color: Color = (0.85, 0.85, 0.8)
+
+    @property
+    def area(self) -> float:
+        """Floor area, m^2 (shoelace formula)."""
+        pts = np.asarray(self.polygon)
+        x, y = pts[:, 0], pts[:, 1]
+        return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict."""
+        return {
+            "id": self.id,
+            "type": self.type,
+            "polygon": [[_r(x), _r(y)] for x, y in self.polygon],
+            "floor_color": [_r(c) for c in self.floor_color],
+            "wall_color": [_r(c) for c in self.wall_color],
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Room:
+        """Inverse of ``to_dict``."""
+        return cls(
+            id=int(d["id"]),
+            type=d["type"],
+            polygon=tuple((float(x), float(y)) for x, y in d["polygon"]),
+            floor_color=tuple(d["floor_color"]),
+            wall_color=tuple(d["wall_color"]),
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class Mesh:
+    """A static triangle mesh (z up, metres), e.g. from a real scan."""
+
+    vertices: np.ndarray
+    """(N, 3) float64 vertex positions."""
+    faces: np.ndarray
+    """(M, 3) int64 vertex indices."""
+    color: Color = (0.7, 0.7, 0.7)
+    label: str = "mesh"
+
+    def __post_init__(self) -> None:
+        v = np.asarray(self.vertices, dtype=np.float64)
+        f = np.asarray(self.faces, dtype=np.int64)
+        if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3:
+            raise ValueError(f"mesh needs (N,3) vertices and (M,3) faces, got {v.shape} and {f.shape}")
+        if f.size and (f.min() < 0 or f.max() >= len(v)):
+            raise ValueError("mesh faces index vertices that do not exist")
+        object.__setattr__(self, "vertices", v)
+        object.__setattr__(self, "faces", f)
+
+    def digest(self) -> str:
+        """sha256 of the rounded geometry, independent of float noise below 1e-6."""
+        h = hashlib.sha256()
+        h.update(np.round(self.vertices, 6).astype("<f8").tobytes())
+        h.update(self.faces.astype("<i8").tobytes())
+        return h.hexdigest()
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict (arrays as nested lists)."""
+        return {
+            "vertices": np.round(self.vertices, 6).tolist(),
+            "faces": self.faces.tolist(),
+            "color": [_r(c) for c in self.color],
+            "label": self.label,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Mesh:
+        """Inverse of ``to_dict``."""
+        return cls(np.asarray(d["vertices"]), np.asarray(d["faces"]), tuple(d["color"]), d["label"])
+
+
+@dataclass(frozen=True, eq=False)
+class Scene:
+    """Static geometry of one indoor scene, serialisable and content-hashed."""
+
+    name: str
+    """Unique scene id, e.g. ``proc-00017``."""
+    walls: tuple[Box, ...] = ()
+    """Wall pieces (doorways are the gaps between them)."""
+    obstacles: tuple[Box, ...] = ()
+    """Furniture and other solid blocks standing on the floor."""
+    rooms: tuple[Room, ...] = ()
+    """Rooms with ids, types and floor polygons (may be empty for raw scans)."""
+    meshes: tuple[Mesh, ...] = ()
+    """Triangle meshes, for scenes imported from real scans."""
+    ceiling_height: float = 2.6
+    """Height of the ceiling, metres (drawn by the cameras, not a collider)."""
+    ceiling_color: Color = (0.95, 0.95, 0.95)
+    source: dict[str, Any] = field(default_factory=dict)
+    """Where the scene came from, e.g. ``{"generator": "procedural", "seed": 17}``."""
+    _cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def is_extruded(self) -> bool:
+        """True when all geometry is boxes (vertical extrusions), with no meshes."""
+        return not self.meshes
+
+    @property
+    def floor_area(self) -> float:
+        """Total room floor area, m^2."""
+        return sum(room.area for room in self.rooms)
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of everything in the scene."""
+        xs: list[float] = []
+        ys: list[float] = []
+        for b in (*self.walls, *self.obstacles):
+            xs += [b.x0, b.x1]
+            ys += [b.y0, b.y1]
+        for room in self.rooms:
+            xs += [p[0] for p in room.polygon]
+            ys += [p[1] for p in room.polygon]
+        for mesh in self.meshes:
+            xs += [float(mesh.vertices[:, 0].min()), float(mesh.vertices[:, 0].max())]
+            ys += [float(mesh.vertices[:, 1].min()), float(mesh.vertices[:, 1].max())]
+        if not xs:
+            raise ValueError(f"scene {self.name!r} has no geometry")
+        return min(xs), min(ys), max(xs), max(ys)
+
+    def room_by_id(self, room_id: int) -> Room:
+        """The room with this id."""
+        for room in self.rooms:
+            if room.id == room_id:
+                return room
+        raise KeyError(f"scene {self.name!r} has no room {room_id}")
+
+    def navigability(self, radius: float = 0.18, cell: float = 0.05, height: float = 0.88) -> NavGrid:
+        """The navigability grid for an agent of this radius and height (computed once, then cached)."""
+        from skena_bench.scenes.grid import navigability_grid
+
+        key = ("nav", round(radius, 6), round(cell, 6), round(height, 6))
+        if key not in self._cache:
+            self._cache[key] = navigability_grid(self, radius=radius, cell=cell, height=height)
+        return self._cache[key]
+
+    # -- serialisation -------------------------------------------------
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready dict; ``Scene.from_dict`` inverts it."""
+        return {
+            "format_version": SCENE_FORMAT_VERSION,
+            "name": self.name,
+            "walls": [b.to_dict() for b in self.walls],
+            "obstacles": [b.to_dict() for b in self.obstacles],
+            "rooms": [r.to_dict() for r in self.rooms],
+            "meshes": [m.to_dict() for m in self.meshes],
+            "ceiling_height": _r(self.ceiling_height),
+            "ceiling_color": [_r(c) for c in self.ceiling_color],
+            "source": self.source,
+        }
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> Scene:
+        """Inverse of ``to_dict``; refuses files from a newer format."""
+        version = d.get("format_version")
+        if version != SCENE_FORMAT_VERSION:
+            raise ValueError(
+                f"scene file has format_version={version!r}; this skena-bench reads version "
+                f"{SCENE_FORMAT_VERSION}. Upgrade skena-bench or regenerate the scene."
+            )
+        return cls(
+            name=d["name"],
+            walls=tuple(Box.from_dict(b) for b in d["walls"]),
+            obstacles=tuple(Box.from_dict(b) for b in d["obstacles"]),
+            rooms=tuple(Room.from_dict(r) for r in d["rooms"]),
+            meshes=tuple(Mesh.from_dict(m) for m in d["meshes"]),
+            ceiling_height=float(d["ceiling_height"]),
+            ceiling_color=tuple(d["ceiling_color"]),
+            source=dict(d["source"]),
+        )
+
+    def content_hash(self) -> str:
+        """sha256 of the canonical serialisation: equal for equal scenes on any machine."""
+        if "hash" not in self._cache:
+            d = self.to_dict()
+            d["meshes"] = [m.digest() for m in self.meshes]
+            canonical = json.dumps(d, sort_keys=True, separators=(",", ":"))
+            self._cache["hash"] = hashlib.sha256(canonical.encode()).hexdigest()
+        return self._cache["hash"]
+
+    def save(self, path: str | Path) -> Path:
+        """Write the scene as JSON (gzip-compressed when the name ends in .gz)."""
+        path = Path(path)
+        text = json.dumps(self.to_dict(), sort_keys=True, separators=(",", ":"))
+        data = text.encode()
+        if path.suffix == ".gz":
+            data = gzip.compress(data, mtime=0)
+        path.write_bytes(data)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> Scene:
+        """Read a scene written by ``save``."""
+        path = Path(path)
+        data = path.read_bytes()
+        if path.suffix == ".gz":
+            data = gzip.decompress(data)
+        return cls.from_dict(json.loads(data))

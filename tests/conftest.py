@@ -1,0 +1,51 @@
+"""Tiny scenes built in the tests themselves, so no test ever waits for or skips on data."""
+
+from __future__ import annotations
+
+import pytest
+
+from skena_bench.scenes.types import Box, Room, Scene
+
+WALL = 0.1
+HEIGHT = 2.5
+
+
+def box_room(x0: float, y0: float, x1: float, y1: float, room_id: int = 0, kind: str = "living room") -> Room:
+    return Room(id=room_id, type=kind, polygon=((x0, y0), (x1, y0), (x1, y1), (x0, y1)))
+
+
+def outer_walls(x0: float, y0: float, x1: float, y1: float) -> list[Box]:
+    """Four walls whose inner faces lie on the rectangle's edges."""
+    t = WALL
+    return [
+        Box(x0 - t, y0 - t, 0, x1 + t, y0, HEIGHT, color=(0.9, 0.1, 0.1)),
+        Box(x0 - t, y1, 0, x1 + t, y1 + t, HEIGHT, color=(0.1, 0.9, 0.1)),
+        Box(x0 - t, y0, 0, x0, y1, HEIGHT, color=(0.1, 0.1, 0.9)),
+        Box(x1, y0, 0, x1 + t, y1, HEIGHT, color=(0.9, 0.9, 0.1)),
+    ]
+
+
+@pytest.fixture
+def empty_room() -> Scene:
+    """One 8 m x 6 m room, nothing inside: open floor."""
+    return Scene(name="test-empty", walls=tuple(outer_walls(0, 0, 8, 6)), rooms=(box_room(0, 0, 8, 6),))
+
+
+@pytest.fixture
+def two_rooms() -> Scene:
+    """Two 5 m x 4 m rooms side by side; the wall between them (x = 5) has a 0.9 m door at y in [0.3, 1.2]."""
+    walls = outer_walls(0, 0, 10, 4)
+    walls += [Box(4.95, 0, 0, 5.05, 0.3, HEIGHT), Box(4.95, 1.2, 0, 5.05, 4, HEIGHT)]
+    return Scene(
+        name="test-two-rooms",
+        walls=tuple(walls),
+        obstacles=(Box(1.0, 2.5, 0, 2.0, 3.5, 0.5, label="bed"), Box(7.5, 3.0, 0, 9.5, 3.6, 2.0, label="wardrobe")),
+        rooms=(box_room(0, 0, 5, 4, 0, "bedroom"), box_room(5, 0, 10, 4, 1, "kitchen")),
+    )
+
+
+@pytest.fixture
+def thin_wall_room() -> Scene:
+    """A 10 m x 10 m room with a thin wall from (5, 0) up to (5, 6): paths from left to right go round its end."""
+    walls = outer_walls(0, 0, 10, 10) + [Box(4.99, 0, 0, 5.01, 6.0, HEIGHT)]
+    return Scene(name="test-thin-wall", walls=tuple(walls), rooms=(box_room(0, 0, 10, 10),))

@@ -1,0 +1,110 @@
+"""Procedural apartments: determinism, the issue's ranges, reachability, serialisation."""
+
+import numpy as np
+import pytest
+from scipy import ndimage
+
+from skena_bench.scenes import ApartmentConfig, Box, Mesh, Scene, generate_apartment
+from skena_bench.scenes.procedural import ROOM_TYPES
+
+SEEDS = range(24)
+# sha256 of generate_apartment(0). If this changes, the generator changed: bump
+# GENERATOR_VERSION (every dataset built on it changes too) and update this value.
+SEED0_HASH = "d7848146abbcbbdef6101e10d59986f78b5988e8d4efce78888ebf97dde04003"
+
+
+@pytest.fixture(scope="module")
+def scenes():
+    return [generate_apartment(s) for s in SEEDS]
+
+
+def test_same_seed_same_scene_and_hash():
+    a, b = generate_apartment(7), generate_apartment(7)
+    assert a.to_dict() == b.to_dict()
+    assert a.content_hash() == b.content_hash()
+    assert generate_apartment(8).content_hash() != a.content_hash()
+
+
+def test_hash_is_pinned_across_machines():
+    assert generate_apartment(0).content_hash() == SEED0_HASH
+
+
+def test_ranges_from_the_issue(scenes):
+    for s in scenes:
+        assert 4 <= len(s.rooms) <= 12, s.name
+        assert 60.0 <= s.floor_area <= 250.0, s.name
+        assert {r.type for r in s.rooms} <= set(ROOM_TYPES)
+        assert len({r.id for r in s.rooms}) == len(s.rooms)
+        for door in s.source["doors"]:
+            assert 0.8 - 1e-9 <= door["width"] <= 1.0 + 1e-9
+    types = {r.type for s in scenes for r in s.rooms}
+    assert {"living room", "kitchen", "bedroom", "bathroom", "corridor"} <= types
+
+
+def test_furniture_both_under_and_over_the_camera(scenes):
+    heights = np.array([b.z1 for s in scenes for b in s.obstacles])
+    assert (heights < 0.88).sum() > 50 and (heights > 0.88).sum() > 50
+    assert not np.any(np.isclose(heights, 0.88, atol=0.015)), "no furniture exactly at camera height"
+
+
+def test_every_room_reachable_and_doors_open(scenes):
+    for s in scenes:
+        grid = s.navigability()
+        assert grid.cell <= 0.05
+        labels, count = ndimage.label(grid.navigable)
+        sizes = np.bincount(labels.ravel())
+        sizes[0] = 0
+        main = labels == sizes.argmax()
+        for room in s.rooms:
+            assert (main & (grid.room_ids == room.id)).sum() * grid.cell**2 > 1.0, f"{s.name} room {room.id}"
+        for door in s.source["doors"]:
+            assert main[grid.to_cell(*door["center"])], f"{s.name} door {door}"
+
+
+def test_navigability_is_eroded_by_the_agent_radius(empty_room):
+    grid = empty_room.navigability(radius=0.18, cell=0.05)
+    assert grid.is_navigable(4.0, 3.0)
+    assert grid.is_navigable(0.25, 3.0)  # 0.25 m from the wall face
+    assert not grid.is_navigable(0.15, 3.0)  # the body would overlap the wall
+    assert not grid.is_navigable(-1.0, 3.0)  # outside the rooms
+
+
+def test_serialisation_round_trip(tmp_path):
+    scene = generate_apartment(3)
+    for name in ("scene.json", "scene.json.gz"):
+        path = scene.save(tmp_path / name)
+        loaded = Scene.load(path)
+        assert loaded.content_hash() == scene.content_hash()
+        assert loaded.to_dict() == scene.to_dict()
+
+
+def test_newer_format_is_refused():
+    d = generate_apartment(1).to_dict()
+    d["format_version"] = 99
+    with pytest.raises(ValueError, match="format_version"):
+        Scene.from_dict(d)
+
+
+def test_mesh_scene_rasterises_and_hashes():
+    # A single 1 m cube as a triangle mesh standing in an empty 4 m room.
+    v = np.array([[x, y, z] for z in (0, 1) for y in (1, 2) for x in (1, 2)], dtype=float)
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    scene = Scene(name="mesh", meshes=(Mesh(v, f),), walls=(Box(-0.1, -0.1, 0, 4, 0, 2),))
+    grid = scene.navigability()
+    assert not grid.is_navigable(1.5, 1.5)
+    assert not grid.is_navigable(0.9, 1.5)  # within the radius of the cube
+    assert grid.is_navigable(3.2, 1.0)
+    assert not scene.is_extruded
+    assert Scene.from_dict(scene.to_dict()).content_hash() == scene.content_hash()
+
+
+def test_bad_inputs_say_what_is_wrong():
+    with pytest.raises(ValueError, match="non-negative"):
+        generate_apartment(-1)
+    with pytest.raises(ValueError, match="rooms range"):
+        ApartmentConfig(rooms=(6, 3))
+    with pytest.raises(ValueError, match="degenerate"):
+        Box(1, 1, 0, 0, 2, 1)
+    with pytest.raises(ValueError, match="faces"):
+        Mesh(np.zeros((3, 3)), np.array([[0, 1, 5]]))
