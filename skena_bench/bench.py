@@ -26,27 +26,28 @@ def _cpu_name() -> str:
 
 
 def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "tiny") -> dict[str, Any]:
-    """Time ``steps`` env steps (random moves, resets excluded), then the raw render of the same poses."""
+    """Env steps/s (random moves, resets excluded) and the raw renderer's frames/s at the same poses.
+
+    Each env step is timed, then the raw render of the pose it reached, so both
+    measurements see the same machine load; the second render of a pose finds warm
+    caches, which if anything overstates the env overhead.
+    """
     env = SkeNaEnv(resolution=resolution, renderer=renderer)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    poses = []
-    step_time = 0.0
+    step_time = render_time = 0.0
     for _ in range(steps):
         action = int(rng.choice([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
         t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
-        step_time += time.perf_counter() - t0
-        poses.append((*env.position, env.yaw))
+        t1 = time.perf_counter()
+        assert env._camera is not None
+        env._camera.render_raw(*env.position, env.yaw)
+        t2 = time.perf_counter()
+        step_time += t1 - t0
+        render_time += t2 - t1
         if terminated or truncated:
             env.reset(seed=int(rng.integers(2**31)))
-    # The raw renderer alone, on the same poses (the env's last scene is still loaded).
-    camera = env._camera
-    assert camera is not None
-    t0 = time.perf_counter()
-    for x, y, yaw in poses:
-        camera.render_raw(x, y, yaw)
-    render_time = time.perf_counter() - t0
     env.close()
     env_sps = steps / step_time
     render_fps = steps / render_time

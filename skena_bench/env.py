@@ -123,7 +123,6 @@ class SkeNaEnv(gym.Env):
         self._camera: Camera | None = None
         self._episode: Episode | None = None
         self._done = True
-        self._episode_count = 0
 
         cam = self.task.camera
         obs = {
@@ -191,12 +190,11 @@ class SkeNaEnv(gym.Env):
                 scene,
                 grid,
                 self.np_random,
-                episode_id=f"{scene.name}:fresh{self._episode_count:06d}",
+                episode_id=f"{scene.name}:fresh-{int(self.np_random.integers(2**32)):08x}",
                 constraints=self.constraints,
                 cache=self._geodesics,
             )
         self._load_scene(scene)
-        self._episode_count += 1
         self._episode = episode
         t = self.task
         self._grid = scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
@@ -240,9 +238,10 @@ class SkeNaEnv(gym.Env):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         try:
             a = int(action)
+            integral = not isinstance(action, (str, bytes)) and np.ndim(action) == 0 and float(action) == a
         except (TypeError, ValueError):
-            a = -1
-        if a not in ACTION_NAMES or np.ndim(action) != 0:
+            a, integral = -1, False
+        if a not in ACTION_NAMES or not integral:
             raise ValueError(
                 f"invalid action {action!r}; SkeNa actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
             )
@@ -306,7 +305,9 @@ class SkeNaEnv(gym.Env):
         frame = self._camera.render(self._x, self._y, self.yaw, rgb=self.task.rgb)
         pose = self._odom if self.task.odometry_noise.enabled else self.true_relative_pose()
         pose = np.clip(pose, self.observation_space["pose"].low, self.observation_space["pose"].high)
-        obs = {"depth": frame.depth, **self._sketch_obs, "pose": pose.astype(np.float32)}
+        # Fresh arrays every call: callers keep observations, so none may alias another.
+        sketch = {k: v.copy() for k, v in self._sketch_obs.items()}
+        obs = {"depth": frame.depth, **sketch, "pose": pose.astype(np.float32)}
         if self.task.rgb:
             obs["rgb"] = frame.rgb
         return obs

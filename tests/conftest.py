@@ -49,3 +49,23 @@ def thin_wall_room() -> Scene:
     """A 10 m x 10 m room with a thin wall from (5, 0) up to (5, 6): paths from left to right go round its end."""
     walls = outer_walls(0, 0, 10, 10) + [Box(4.99, 0, 0, 5.01, 6.0, HEIGHT)]
     return Scene(name="test-thin-wall", walls=tuple(walls), rooms=(box_room(0, 0, 10, 10),))
+
+
+def make_episode(scene: Scene, start: tuple[float, float], heading: float, goal: tuple[float, float]):
+    """An episode in a test scene, with its true geodesic distance."""
+    import math
+
+    from skena_bench.dataset import Episode
+    from skena_bench.nav import geodesic_distance
+
+    grid = scene.navigability()
+    return Episode(
+        episode_id=f"{scene.name}:test",
+        scene_id=scene.name,
+        start_position=start,
+        start_heading=heading,
+        goal_position=goal,
+        geodesic_distance=geodesic_distance(grid, start, goal),
+        euclidean_distance=math.dist(start, goal),
+        rooms=tuple(sorted({grid.room_at(*start), grid.room_at(*goal)})),
+    )

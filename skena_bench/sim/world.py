@@ -7,6 +7,7 @@ and reused for every episode in it.
 
 from __future__ import annotations
 
+import contextlib
 import math
 
 import numpy as np
@@ -56,6 +57,8 @@ class World:
                 )
             )
         bodies = [c.createMultiBody(baseMass=0, baseCollisionShapeIndex=sid) for sid in shape_ids]
+        for body in bodies:
+            _hide(c, body)
         self._collider_bodies = bodies
         return bodies[0] if bodies else -1
 
@@ -115,7 +118,9 @@ class World:
         cid = self.client.createCollisionShape(pybullet.GEOM_CYLINDER, radius=t.agent_radius, height=t.agent_height)
         # Lifted a hair off the floor so touching the floor plane is never a contact.
         self._agent_z = t.agent_height / 2 + 0.01
-        return self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=cid, basePosition=(0, 0, -10))
+        body = self.client.createMultiBody(baseMass=0, baseCollisionShapeIndex=cid, basePosition=(0, 0, -10))
+        _hide(self.client, body)
+        return body
 
     # -- queries -------------------------------------------------------
     def collides(self, x: float, y: float) -> bool:
@@ -136,19 +141,17 @@ class World:
     def close(self) -> None:
         """Disconnect the PyBullet client."""
         if getattr(self, "client", None) is not None:
-            try:
+            with contextlib.suppress(pybullet.error):
                 self.client.disconnect()
-            except pybullet.error:
-                pass
             self.client = None
 
     def __del__(self) -> None:
         self.close()
 
 
-def yaw_quaternion(yaw: float) -> tuple[float, float, float, float]:
-    """Quaternion (x, y, z, w) of a rotation by ``yaw`` about z."""
-    return (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2))
+def _hide(client, body: int) -> None:
+    """Make a collision-only body invisible: PyBullet's renderers otherwise draw its collision shapes in grey."""
+    client.changeVisualShape(body, -1, rgbaColor=(0, 0, 0, 0))
 
 
 def clearance(scene: Scene, x: float, y: float) -> float:

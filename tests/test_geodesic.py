@@ -1,0 +1,61 @@
+"""Geodesic distances: Euclidean on open floor, the true detour around a wall."""
+
+import math
+
+import numpy as np
+import pytest
+
+from skena_bench.nav import GeodesicCache, GeodesicField, geodesic_distance
+
+
+def test_open_floor_matches_euclidean_within_two_percent(empty_room):
+    grid = empty_room.navigability()
+    field = GeodesicField(grid, (6.0, 3.0))
+    for start in [(1.0, 1.0), (2.0, 5.0), (5.0, 3.2), (1.3, 3.0), (7.5, 5.5)]:
+        euclid = math.dist(start, (6.0, 3.0))
+        assert field.distance(*start) == pytest.approx(euclid, rel=0.02)
+
+
+def around_tip(start, goal, tip, radius):
+    """Shortest path from start to goal going round a disc of ``radius`` at ``tip`` (above both)."""
+    total = 0.0
+    angles = []
+    for p in (start, goal):
+        d = math.dist(p, tip)
+        total += math.sqrt(d * d - radius * radius)
+        angles.append(math.acos(radius / d))
+    va = np.subtract(start, tip)
+    vb = np.subtract(goal, tip)
+    below = math.acos(np.dot(va, vb) / (np.linalg.norm(va) * np.linalg.norm(vb)))
+    return total + radius * (2 * math.pi - below - sum(angles))
+
+
+def test_detour_round_a_wall_is_the_true_detour(thin_wall_room):
+    grid = thin_wall_room.navigability(radius=0.18)
+    start, goal = (2.0, 2.0), (8.0, 2.0)
+    d = geodesic_distance(grid, start, goal)
+    # The body keeps at least 0.18 m from the wall end (5, 6); the grid's conservative
+    # erosion adds up to a few centimetres.
+    shortest = around_tip(start, goal, (5.0, 6.01), 0.18)
+    longest = around_tip(start, goal, (5.0, 6.01), 0.26)
+    assert shortest * 0.995 <= d <= longest * 1.01
+    assert d > 1.7 * math.dist(start, goal)
+
+
+def test_unreachable_and_invalid_goals(two_rooms, empty_room):
+    grid = two_rooms.navigability()
+    with pytest.raises(ValueError, match="not on navigable floor"):
+        GeodesicField(grid, (1.5, 3.0))  # on the bed
+    field = GeodesicField(grid, (8.0, 1.0))
+    assert math.isfinite(field.distance(2.0, 1.0))  # through the doorway
+    assert field.distance(2.0, 1.0) > math.dist((2.0, 1.0), (8.0, 1.0))
+
+
+def test_cache_marches_each_goal_once(empty_room):
+    grid = empty_room.navigability()
+    cache = GeodesicCache(max_fields=2)
+    a = cache.field(grid, (3.0, 3.0))
+    assert cache.field(grid, (3.0, 3.0)) is a
+    cache.field(grid, (4.0, 3.0))
+    cache.field(grid, (5.0, 3.0))
+    assert cache.field(grid, (3.0, 3.0)) is not a  # evicted, marched again
