@@ -21,8 +21,8 @@ test: $(BIN)/skena-bench
 	$(BIN)/python -m pytest -q
 
 lint: $(BIN)/skena-bench
-	$(BIN)/ruff check skena_bench tests benchmarks
-	$(BIN)/ruff format --check skena_bench tests benchmarks
+	$(BIN)/ruff check skena_bench tests benchmarks docs
+	$(BIN)/ruff format --check skena_bench tests benchmarks docs
 
 bench: $(BIN)/skena-bench
 	$(BIN)/skena-bench bench

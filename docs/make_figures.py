@@ -37,7 +37,9 @@ def scenes_figure(seeds=(0, 3, 9, 10)) -> None:
         ax.set_title(f"{scene.name}: {len(scene.rooms)} rooms, {scene.floor_area:.0f} m²", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
-    fig.suptitle("procedural apartments (green: navigable for r = 0.18 m; orange: furniture under the camera, blue: above)")
+    fig.suptitle(
+        "procedural apartments (green: navigable for r = 0.18 m; orange: furniture under the camera, blue: above)"
+    )
     fig.tight_layout()
     fig.savefig(OUT / "scenes.png", dpi=90)
     plt.close(fig)
@@ -63,9 +65,7 @@ def episode_figure(seed: int = 3) -> None:
     axes[2].imshow(frames[0]["rgb"])
     axes[2].set_title("optional RGB, same pose", fontsize=9)
     axes[3].imshow(env.render())
-    axes[3].set_title(
-        f"expert path: SPL {info['spl']:.2f}, {info['steps']} steps, DTG {info['dtg']:.2f} m", fontsize=9
-    )
+    axes[3].set_title(f"expert path: SPL {info['spl']:.2f}, {info['steps']} steps, DTG {info['dtg']:.2f} m", fontsize=9)
     for ax in axes:
         ax.set_xticks([])
         ax.set_yticks([])
