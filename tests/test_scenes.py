@@ -85,12 +85,16 @@ def test_newer_format_is_refused():
         Scene.from_dict(d)
 
 
-def test_mesh_scene_rasterises_and_hashes():
-    # A single 1 m cube as a triangle mesh standing in an empty 4 m room.
+def cube_mesh_scene() -> Scene:
+    """A 1 m cube as a triangle mesh, beside one wall box."""
     v = np.array([[x, y, z] for z in (0, 1) for y in (1, 2) for x in (1, 2)], dtype=float)
     f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
                   [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
-    scene = Scene(name="mesh", meshes=(Mesh(v, f),), walls=(Box(-0.1, -0.1, 0, 4, 0, 2),))
+    return Scene(name="mesh", meshes=(Mesh(v, f),), walls=(Box(-0.1, -0.1, 0, 4, 0, 2),))
+
+
+def test_mesh_scene_rasterises_and_hashes():
+    scene = cube_mesh_scene()
     grid = scene.navigability()
     assert not grid.is_navigable(1.5, 1.5)
     assert not grid.is_navigable(0.9, 1.5)  # within the radius of the cube
@@ -108,3 +112,13 @@ def test_bad_inputs_say_what_is_wrong():
         Box(1, 1, 0, 0, 2, 1)
     with pytest.raises(ValueError, match="faces"):
         Mesh(np.zeros((3, 3)), np.array([[0, 1, 5]]))
+
+
+def test_mesh_scene_collides_in_pybullet():
+    from skena_bench.sim import World
+
+    world = World(cube_mesh_scene())
+    assert world.collides(1.5, 0.85)  # the body's edge reaches into the cube (face at y = 1)
+    assert not world.collides(1.5, 0.7)
+    assert world.path_collides(0.5, 1.5, 2.5, 1.5)
+    world.close()
