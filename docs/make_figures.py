@@ -46,8 +46,8 @@ def scenes_figure(seeds=(0, 3, 9, 10)) -> None:
 
 
 def episode_figure(seed: int = 3) -> None:
-    env = SkeNaEnv(resolution=128, rgb=True, render_mode="rgb_array")
-    obs, _ = env.reset(seed=seed)
+    env = SkeNaEnv(split="val_unseen_high", resolution=128, rgb=True, render_mode="rgb_array")
+    obs, _ = env.reset(options={"episode_index": seed})
     first = obs
     expert = ShortestPathExpert(env.scene.navigability(), env.task)
     frames = []
@@ -59,7 +59,7 @@ def episode_figure(seed: int = 3) -> None:
             break
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.3))
     axes[0].imshow(first["sketch"])
-    axes[0].set_title("sketch observation (start blue, goal purple)", fontsize=9)
+    axes[0].set_title("sketch observation (high abstraction)", fontsize=9)
     axes[1].imshow(frames[0]["depth"][..., 0], cmap="viridis", vmin=0.5, vmax=5.0)
     axes[1].set_title("depth (m, clipped to 0.5-5.0), mid-episode", fontsize=9)
     axes[2].imshow(frames[0]["rgb"])
@@ -76,6 +76,26 @@ def episode_figure(seed: int = 3) -> None:
     env.close()
 
 
+def sketches_figure(indices=(0, 1, 2, 3, 4, 5)) -> None:
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset()
+    fig, axes = plt.subplots(2, len(indices), figsize=(3 * len(indices), 6.3))
+    for row, split in enumerate(("val_unseen_low", "val_unseen_high")):
+        view = dataset.split(split)
+        for ax, i in zip(axes[row], indices):
+            ep = view.episodes[i]
+            ax.imshow(view.sketch_image(ep))
+            ax.set_title(f"{split.rsplit('_', 1)[1]}: {ep.episode_id}", fontsize=8)
+            ax.set_xticks([])
+            ax.set_yticks([])
+    fig.suptitle("the same val_unseen episodes in both styles (shipped sketches)")
+    fig.tight_layout()
+    fig.savefig(OUT / "sketches.png", dpi=80)
+    plt.close(fig)
+
+
 if __name__ == "__main__":
     scenes_figure()
     episode_figure()
+    sketches_figure()

@@ -11,6 +11,12 @@ from skena_bench.metrics import format_table
 EXAMPLES = {
     "rollout": "example: skena-bench rollout --agent expert --episodes 5 --out runs/demo.json",
     "bench": "example: skena-bench bench --steps 300",
+    "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2",
+    "dataset stats": "example: skena-bench dataset stats --figure stats.png",
+    "dataset verify": "example: skena-bench dataset verify --data my-sor",
+    "ls splits": "example: skena-bench ls splits",
+    "sketch show": "example: skena-bench sketch show --split val_unseen_high --episode 7 --out fig.png",
+    "sketch import": "example: skena-bench sketch import --split val_seen_high --episode val_seen-00003 drawing.png",
 }
 
 
@@ -48,6 +54,93 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _dataset_build(args: argparse.Namespace) -> int:
+    from skena_bench.dataset.build import DatasetConfig, build_dataset
+
+    extra = {"seed": args.seed, "val_episodes": args.val_episodes}
+    config = DatasetConfig.with_scene_count(args.scenes, **extra) if args.scenes else DatasetConfig(**extra)
+    manifest = build_dataset(
+        args.out, config, materialise_train=args.train_episodes, workers=args.workers, overwrite=args.overwrite
+    )
+    print(f"wrote {manifest}")
+    return _print_splits(manifest.parent)
+
+
+def _dataset_stats(args: argparse.Namespace) -> int:
+    from skena_bench.dataset.stats import dataset_stats, format_stats, stats_figure
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset(args.data)
+    print(format_stats(dataset_stats(dataset)))
+    if args.figure:
+        print(f"wrote {stats_figure(dataset, args.figure)}")
+    return 0
+
+
+def _dataset_verify(args: argparse.Namespace) -> int:
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset(args.data)
+    checked = dataset.verify()
+    print(f"{dataset.version} at {dataset.root}: {len(checked)} files match their sha256; dataset hash {dataset.hash}")
+    return 0
+
+
+def _print_splits(data) -> int:
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset(data)
+    print(f"{dataset.version} at {dataset.root}")
+    print(f"{'split':<17} {'episodes':>9}  {'scenes':>6}  style")
+    for name in dataset.split_names():
+        e = dataset.manifest["splits"][name]
+        note = "" if name != "train" or e.get("materialised") else " (generated on demand)"
+        print(f"{name:<17} {e['episodes']:>9}  {e['scenes']:>6}  {e['style']}{note}")
+    return 0
+
+
+def _ls(args: argparse.Namespace) -> int:
+    if args.what == "splits":
+        return _print_splits(args.data)
+    raise ValueError(f"unknown listing {args.what!r}")
+
+
+def _find_episode(data, split: str, episode: str):
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset(data)
+    view = dataset.split(split)
+    episodes = view.episodes
+    if episode.isdigit() and int(episode) < len(episodes):
+        ep = episodes[int(episode)]
+    else:
+        matches = [e for e in episodes if e.episode_id == episode]
+        if not matches:
+            raise ValueError(f"no episode {episode!r} in {split}; give an index 0..{len(episodes) - 1} or an id "
+                             f"like {episodes[0].episode_id!r}")  # fmt: skip
+        ep = matches[0]
+    return dataset, ep
+
+
+def _sketch_show(args: argparse.Namespace) -> int:
+    from skena_bench.sketch.figure import pipeline_figure
+
+    dataset, episode = _find_episode(args.data, args.split, args.episode)
+    seed = dataset.manifest["config"]["seed"]
+    print(f"wrote {pipeline_figure(dataset.scene(episode.scene_id), episode, args.out, seed=seed)}")
+    return 0
+
+
+def _sketch_import(args: argparse.Namespace) -> int:
+    from skena_bench.sketch.user import import_user_sketch
+
+    _, episode = _find_episode(args.data, args.split, args.episode)
+    path = import_user_sketch(args.image, args.store, args.split, episode.episode_id, args.heading)
+    print(f"stored the sketch for {episode.episode_id} in {path}")
+    print(f"use it with gymnasium.make('skena/SkeNa-v1', split={args.split!r}, user_sketches={args.store!r})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, one subcommand per job."""
     parser = argparse.ArgumentParser(prog="skena-bench", description="Sketch-map navigation benchmark.")
@@ -74,6 +167,50 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--renderer", choices=["tiny", "egl"], default="tiny", help="PyBullet renderer")
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)
+
+    data_help = "dataset directory (default: the dataset embedded in the package)"
+    d = sub.add_parser("dataset", help="build, describe or verify the SoR-procedural dataset")
+    dsub = d.add_subparsers(dest="action", required=True)
+    db = dsub.add_parser("build", help="build the dataset (val splits with sketches, optional train episodes)",
+                         epilog=EXAMPLES["dataset build"])  # fmt: skip
+    db.add_argument("--out", default="sor-procedural-v1", help="output directory")
+    db.add_argument("--scenes", type=int, help="total scenes, split 60:11 seen:unseen (default: 60 + 11)")
+    db.add_argument("--train-episodes", type=int, default=0, help="materialise this many train episodes")
+    db.add_argument("--val-episodes", type=int, default=400, help="episodes per val split")
+    db.add_argument("--seed", type=int, default=0, help="root seed of every episode draw")
+    db.add_argument("--workers", type=int, default=1, help="worker processes")
+    db.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
+    db.set_defaults(func=_dataset_build)
+    ds = dsub.add_parser("stats", help="scenes, episodes, distances, rooms, strokes", epilog=EXAMPLES["dataset stats"])
+    ds.add_argument("--data", help=data_help)
+    ds.add_argument("--figure", help="also write histograms to this PNG")
+    ds.set_defaults(func=_dataset_stats)
+    dv = dsub.add_parser("verify", help="check every file against its sha256", epilog=EXAMPLES["dataset verify"])
+    dv.add_argument("--data", help=data_help)
+    dv.set_defaults(func=_dataset_verify)
+
+    ls = sub.add_parser("ls", help="list what can be evaluated", epilog=EXAMPLES["ls splits"])
+    ls.add_argument("what", choices=["splits"], help="what to list")
+    ls.add_argument("--data", help=data_help)
+    ls.set_defaults(func=_ls)
+
+    sk = sub.add_parser("sketch", help="draw an episode's pipeline, or attach a user-drawn sketch")
+    ssub = sk.add_subparsers(dest="action", required=True)
+    show = ssub.add_parser("show", help="figure of the pipeline stages of one episode", epilog=EXAMPLES["sketch show"])
+    imp = ssub.add_parser("import", help="attach a PNG a person drew (blue start dot with an arrow, purple goal dot)",
+                          epilog=EXAMPLES["sketch import"])  # fmt: skip
+    for p_ in (show, imp):
+        p_.add_argument("--split", required=True, help="split name, e.g. val_unseen_high")
+        p_.add_argument("--episode", required=True, help="episode index in the split, or its id")
+        p_.add_argument("--data", help=data_help)
+    show.add_argument("--out", default="sketch.png", help="PNG to write")
+    show.set_defaults(func=_sketch_show)
+    imp.add_argument("image", help="the drawing (PNG or JPEG)")
+    imp.add_argument("--store", default="user-sketches", help="directory holding imported sketches")
+    imp.add_argument(
+        "--heading", type=float, help="start heading in degrees (counter-clockwise from right) if no arrow"
+    )
+    imp.set_defaults(func=_sketch_import)
     return parser
 
 
@@ -82,7 +219,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, RuntimeError, FileNotFoundError) as exc:
+    except (ValueError, RuntimeError, FileNotFoundError, FileExistsError) as exc:
         print(f"skena-bench {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -9,6 +9,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
@@ -16,6 +17,8 @@ from gymnasium import spaces
 from skena_bench.config import OdometryNoise, RendererName, TaskConfig
 from skena_bench.dataset.episode import Episode
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
+from skena_bench.dataset.splits import check_split
+from skena_bench.dataset.store import Dataset
 from skena_bench.metrics import EpisodeMeasure
 from skena_bench.nav.expert import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
@@ -23,7 +26,10 @@ from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.camera import Camera
 from skena_bench.sim.world import World
-from skena_bench.sketch.topdown import View, draw_layout, draw_markers, layout_sketch
+from skena_bench.sketch.pipeline import SketchConfig, SketchQualityError, draw_sketch
+from skena_bench.sketch.styles import SketchStyle
+from skena_bench.sketch.topdown import View, draw_episode_markers, draw_layout
+from skena_bench.sketch.user import load_user_sketch
 
 ACTION_NAMES = {STOP: "STOP", MOVE_FORWARD: "MOVE_FORWARD", TURN_LEFT: "TURN_LEFT", TURN_RIGHT: "TURN_RIGHT"}
 POSE_LIMIT = 1000.0
@@ -74,9 +80,14 @@ class SkeNaEnv(gym.Env):
     (``terminated``); reaching ``max_steps`` truncates it. The final ``info`` holds
     the episode's metrics (``success``, ``spl``, ``soft_spl``, ``dtg``, ...).
 
-    With no ``split`` every ``reset`` samples a fresh episode in one of the
-    procedural ``scene_seeds`` (the 60 seen scenes by default); pass
-    ``options={"episode": Episode, "scene": Scene}`` to play a given episode.
+    With a val ``split`` (``val_seen_low`` ...) each ``reset`` plays the split's next
+    episode in its fixed order with its shipped sketch (``options={"episode_index": i}``
+    jumps); ``split="train"`` draws a train episode at random (from ``np_random``) and
+    sketches it on the fly. With no ``split`` every ``reset`` samples a fresh episode
+    in one of the procedural ``scene_seeds`` (the 60 seen scenes by default). Pass
+    ``options={"episode": Episode, "scene": Scene}`` to play any given episode.
+    ``sketch_style`` picks the style of sketches drawn on the fly: ``"low"``,
+    ``"high"`` or ``"random"`` (either, from ``np_random``).
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
@@ -94,12 +105,18 @@ class SkeNaEnv(gym.Env):
         constraints: EpisodeConstraints | None = None,
         reward: RewardConfig | None = None,
         render_mode: str | None = None,
+        data: str | None = None,
+        sketch_style: str = "random",
+        user_sketches: str | None = None,
     ):
-        if split is not None:
-            raise ValueError(
-                f"unknown split {split!r}: no dataset splits are installed yet; "
-                "use split=None to sample fresh episodes in procedural scenes"
-            )
+        self.split = check_split(split) if split is not None else None
+        self.dataset = Dataset(data) if split is not None else None
+        self._split_view = self.dataset.split(split) if self.dataset is not None and split is not None else None
+        if sketch_style not in ("low", "high", "random"):
+            raise ValueError(f"sketch_style={sketch_style!r}; choose 'low', 'high' or 'random'")
+        self.sketch_style = sketch_style
+        self.user_sketches = user_sketches
+        self._cursor = 0
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}; supported: {self.metadata['render_modes']}")
         base = task or TaskConfig()
@@ -175,6 +192,7 @@ class SkeNaEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         options = options or {}
+        sketch = None
         if "episode" in options:
             episode: Episode = options["episode"]
             scene = options.get("scene") or (
@@ -182,18 +200,22 @@ class SkeNaEnv(gym.Env):
             )
             if scene is None:
                 raise ValueError(f"episode {episode.episode_id} has no scene_seed; pass options={{'scene': Scene}}")
+        elif self._split_view is not None and self.split != "train":
+            episodes = self._split_view.episodes
+            if "episode_index" in options:
+                self._cursor = int(options["episode_index"])
+                if not 0 <= self._cursor < len(episodes):
+                    raise ValueError(f"episode_index {self._cursor} outside 0..{len(episodes) - 1} of {self.split}")
+            episode = episodes[self._cursor % len(episodes)]
+            self._cursor += 1
+            scene = self.dataset.scene(episode.scene_id)
+            sketch = self._shipped_sketch(episode)
+        elif self._split_view is not None:
+            episode, scene = self._train_episode(options.get("episode_index"))
         else:
-            scene_seed = self.scene_seeds[int(self.np_random.integers(len(self.scene_seeds)))]
-            scene = self._scenes.get(scene_seed)
-            grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
-            episode = sample_episode(
-                scene,
-                grid,
-                self.np_random,
-                episode_id=f"{scene.name}:fresh-{int(self.np_random.integers(2**32)):08x}",
-                constraints=self.constraints,
-                cache=self._geodesics,
-            )
+            episode, scene, sketch = self._fresh_episode()
+        if sketch is None:
+            sketch = self._sketch_from_pipeline(scene, episode)
         self._load_scene(scene)
         self._episode = episode
         t = self.task
@@ -210,15 +232,72 @@ class SkeNaEnv(gym.Env):
             thresholds=t.success_thresholds,
             distance_to_goal=self._distance,
         )
-        sketch = layout_sketch(scene, episode, t.sketch_size)
-        self._sketch_obs = {
-            "sketch": sketch.image,
-            "sketch_start": np.clip(sketch.start, 0.0, 1.0),
-            "sketch_goal": np.clip(sketch.goal, 0.0, 1.0),
-            "sketch_heading": np.array([sketch.heading], dtype=np.float32),
-        }
+        self._sketch_obs = sketch
         self._done = False
         return self._observation(), self._info(collided=False)
+
+    def _fresh_episode(self) -> tuple[Episode, Scene, dict[str, np.ndarray]]:
+        """A new episode in a random procedural scene that the sketch pipeline can draw."""
+        for _ in range(20):
+            scene_seed = self.scene_seeds[int(self.np_random.integers(len(self.scene_seeds)))]
+            scene = self._scenes.get(scene_seed)
+            grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
+            episode = sample_episode(
+                scene,
+                grid,
+                self.np_random,
+                episode_id=f"{scene.name}:fresh-{int(self.np_random.integers(2**32)):08x}",
+                constraints=self.constraints,
+                cache=self._geodesics,
+            )
+            try:
+                return episode, scene, self._sketch_from_pipeline(scene, episode)
+            except (SketchQualityError, ValueError):
+                continue
+        raise RuntimeError("20 fresh episodes in a row could not be sketched; check the scene seeds")
+
+    def _train_episode(self, index: int | None) -> tuple[Episode, Scene]:
+        from skena_bench.dataset.build import DatasetConfig, make_episode
+
+        assert self.dataset is not None and self._split_view is not None
+        total = self.dataset.manifest["splits"]["train"]["episodes"]
+        i = int(self.np_random.integers(total)) if index is None else int(index)
+        if self.dataset.manifest["splits"]["train"].get("materialised"):
+            episode = self._split_view.episodes[i]
+        else:
+            cfg = self.dataset.manifest["config"]
+            config = DatasetConfig(seed=cfg["seed"], seen_scenes=tuple(cfg["seen_scenes"]),
+                                   unseen_scenes=tuple(cfg["unseen_scenes"]))  # fmt: skip
+            episode, _ = make_episode(config, "train", i, with_sketches=False)
+        return episode, self.dataset.scene(episode.scene_id)
+
+    def _shipped_sketch(self, episode: Episode) -> dict[str, np.ndarray]:
+        """The split's sketch of the episode, or the user's own drawing when one was imported."""
+        assert self._split_view is not None and self.split is not None
+        user = load_user_sketch(self.user_sketches, self.split, episode.episode_id) if self.user_sketches else None
+        if user is not None:
+            image, info = user
+        else:
+            image, info = self._split_view.sketch_image(episode), episode.info
+        if image.shape[0] != self.task.sketch_size:
+            image = cv2.resize(image, (self.task.sketch_size,) * 2, interpolation=cv2.INTER_AREA)
+        return self._sketch_dict(image, info["sketch_start"], info["sketch_goal"], info["sketch_heading"])
+
+    def _sketch_from_pipeline(self, scene: Scene, episode: Episode) -> dict[str, np.ndarray]:
+        style = self.sketch_style
+        if style == "random":
+            style = "low" if self.np_random.random() < 0.5 else "high"
+        sketch = draw_sketch(scene, episode, SketchStyle(style), config=SketchConfig(size=self.task.sketch_size))
+        return self._sketch_dict(sketch.image, sketch.start, sketch.goal, sketch.heading)
+
+    @staticmethod
+    def _sketch_dict(image: np.ndarray, start, goal, heading: float) -> dict[str, np.ndarray]:
+        return {
+            "sketch": image,
+            "sketch_start": np.clip(np.asarray(start, dtype=np.float32), 0.0, 1.0),
+            "sketch_goal": np.clip(np.asarray(goal, dtype=np.float32), 0.0, 1.0),
+            "sketch_heading": np.array([wrap_angle(float(heading))], dtype=np.float32),
+        }
 
     # -- dynamics --------------------------------------------------------
     @property
@@ -332,10 +411,8 @@ class SkeNaEnv(gym.Env):
         img = draw_layout(scene, view, furniture=True)
         cols, rows = view.px(*np.asarray(self._trajectory).T)
         pts = np.stack([cols, rows], axis=1).round().astype(np.int32)
-        import cv2
-
         cv2.polylines(img, [pts], False, (230, 120, 20), 2, lineType=cv2.LINE_AA)
-        draw_markers(img, view, self._episode)
+        draw_episode_markers(img, view, self._episode)
         return img
 
     def close(self) -> None:

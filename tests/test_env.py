@@ -9,7 +9,7 @@ import skena_bench
 from skena_bench.config import TaskConfig
 from skena_bench.env import SkeNaEnv
 from skena_bench.nav import MOVE_FORWARD, STOP, TURN_LEFT
-from skena_bench.sketch.topdown import GOAL_COLOR, START_COLOR
+from skena_bench.sketch import GOAL_COLOR, START_COLOR
 
 
 def test_registered_and_passes_gymnasium_checker():

@@ -508,8 +508,9 @@ def _furnish(rng, rects, types, walls, doors, cfg: ApartmentConfig) -> list[Box]
                     margin = 0.8
                     if r.w < w + 2 * margin or r.h < d + 2 * margin:
                         break
-                    x = _snap(rng.uniform(r.x0 + margin, r.x1 - margin - w))
-                    y = _snap(rng.uniform(r.y0 + margin, r.y1 - margin - d))
+                    # max() guards the exact-fit case against float round-off in the bounds.
+                    x = _snap(rng.uniform(r.x0 + margin, max(r.x0 + margin, r.x1 - margin - w)))
+                    y = _snap(rng.uniform(r.y0 + margin, max(r.y0 + margin, r.y1 - margin - d)))
                     box = (x, y, x + w, y + d)
                 else:
                     side = int(rng.integers(4))

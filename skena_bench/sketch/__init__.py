@@ -1,5 +1,17 @@
-"""Sketches of a scene's layout for an episode (today: the plain top-down drawing)."""
+"""The sketch pipeline: occupancy -> layout -> route region -> low/high style -> markers -> checks."""
 
-from skena_bench.sketch.topdown import SketchImage, View, draw_layout, draw_markers, layout_sketch
+from skena_bench.sketch.markers import GOAL_COLOR, START_COLOR
+from skena_bench.sketch.pipeline import Sketch, SketchConfig, SketchQualityError, SketchStages, draw_sketch, stages
+from skena_bench.sketch.styles import SketchStyle
 
-__all__ = ["SketchImage", "View", "draw_layout", "draw_markers", "layout_sketch"]
+__all__ = [
+    "GOAL_COLOR",
+    "START_COLOR",
+    "Sketch",
+    "SketchConfig",
+    "SketchQualityError",
+    "SketchStages",
+    "SketchStyle",
+    "draw_sketch",
+    "stages",
+]

@@ -1,13 +1,7 @@
-"""Plain top-down drawings of a scene's layout with the start and goal markers.
-
-Until the sketch pipeline lands (occupancy -> layout -> region -> styles), the
-environment's ``sketch`` observation is this faithful drawing of the rooms the
-shortest path crosses, cropped to them, with no metric scale.
-"""
+"""Plain top-down drawings of a scene's true layout (for ``env.render`` and figures, not observations)."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import cv2
@@ -15,26 +9,9 @@ import numpy as np
 
 from skena_bench.dataset.episode import Episode
 from skena_bench.scenes.types import Scene
+from skena_bench.sketch.markers import MarkerStyle, draw_markers
 
-START_COLOR = (40, 90, 230)
-"""RGB of the start marker (blue)."""
-GOAL_COLOR = (150, 40, 190)
-"""RGB of the goal marker (purple)."""
 STROKE_COLOR = (30, 30, 30)
-
-
-@dataclass(frozen=True)
-class SketchImage:
-    """A sketch and where its markers are."""
-
-    image: np.ndarray
-    """uint8 (S, S, 3), white paper."""
-    start: np.ndarray
-    """float32 (2,), start marker centre (x, y) in [0, 1] of the image width/height."""
-    goal: np.ndarray
-    """float32 (2,), goal marker centre in [0, 1]."""
-    heading: float
-    """Start heading in the sketch, radians, counter-clockwise from the image's +x as displayed."""
 
 
 @dataclass(frozen=True)
@@ -102,38 +79,8 @@ def _boxes_touching(boxes, rooms, margin: float = 0.11):
     return out
 
 
-def draw_markers(img: np.ndarray, view: View, episode: Episode) -> None:
-    """A blue start disc with a heading arrow and a purple goal disc, sized to the canvas."""
-    r = max(3, int(round(view.size * 0.025)))
-    sc, sr = view.px(*episode.start_position)
-    gc, gr = view.px(*episode.goal_position)
-    start = (int(round(float(sc))), int(round(float(sr))))
-    tip = (
-        int(round(float(sc) + 3.2 * r * math.cos(episode.start_heading))),
-        int(round(float(sr) - 3.2 * r * math.sin(episode.start_heading))),
-    )
-    cv2.arrowedLine(img, start, tip, START_COLOR, max(1, r // 2), line_type=cv2.LINE_AA, tipLength=0.4)
-    cv2.circle(img, start, r, START_COLOR, -1, lineType=cv2.LINE_AA)
-    cv2.circle(img, (int(round(float(gc))), int(round(float(gr)))), r, GOAL_COLOR, -1, lineType=cv2.LINE_AA)
-
-
-def layout_sketch(scene: Scene, episode: Episode, size: int = 256, margin: float = 0.4) -> SketchImage:
-    """The rooms the episode's shortest path crosses, drawn top-down and cropped to them, with markers."""
-    room_ids = set(episode.rooms)
-    xs = [episode.start_position[0], episode.goal_position[0]]
-    ys = [episode.start_position[1], episode.goal_position[1]]
-    for room in scene.rooms:
-        if room.id in room_ids:
-            xs += [p[0] for p in room.polygon]
-            ys += [p[1] for p in room.polygon]
-    view = View.fit((min(xs) - margin, min(ys) - margin, max(xs) + margin, max(ys) + margin), size)
-    img = draw_layout(scene, view, room_ids)
-    draw_markers(img, view, episode)
-    sc, sr = view.px(*episode.start_position)
-    gc, gr = view.px(*episode.goal_position)
-    return SketchImage(
-        image=img,
-        start=np.array([float(sc) / size, float(sr) / size], dtype=np.float32),
-        goal=np.array([float(gc) / size, float(gr) / size], dtype=np.float32),
-        heading=float(math.atan2(math.sin(episode.start_heading), math.cos(episode.start_heading))),
-    )
+def draw_episode_markers(img: np.ndarray, view: View, episode: Episode) -> None:
+    """The start (with heading arrow) and goal markers of an episode on a top-down view."""
+    start = np.array([float(v) for v in view.px(*episode.start_position)])
+    goal = np.array([float(v) for v in view.px(*episode.goal_position)])
+    draw_markers(img, start, episode.start_heading, goal, MarkerStyle())

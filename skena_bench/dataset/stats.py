@@ -1,0 +1,88 @@
+"""Describing a built dataset: counts, distances, rooms crossed, strokes per sketch; a figure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skena_bench.dataset.splits import VAL_SPLITS, split_style
+from skena_bench.dataset.store import Dataset
+from skena_bench.plotting import pyplot, save_figure
+
+DISTANCE_BINS = (5, 10, 15, 20, 25, 30)
+
+
+def dataset_stats(dataset: Dataset) -> dict[str, Any]:
+    """Per split: episodes, scenes, geodesic distance histogram, rooms crossed, strokes per sketch."""
+    out: dict[str, Any] = {"dataset": dataset.version, "hash": dataset.hash, "splits": {}}
+    out["scenes"] = {
+        g: sum(1 for s in dataset.manifest["scenes"].values() if s["group"] == g) for g in ("seen", "unseen")
+    }
+    for name in dataset.split_names():
+        entry = dict(dataset.manifest["splits"][name])
+        if name in VAL_SPLITS or entry.get("materialised"):
+            eps = dataset.split(name).episodes
+            d = np.array([e.geodesic_distance for e in eps])
+            rooms = np.array([len(set(e.rooms)) for e in eps])
+            entry["geodesic_histogram"] = np.histogram(d, bins=DISTANCE_BINS)[0].tolist()
+            entry["geodesic_mean"] = float(d.mean())
+            entry["rooms_crossed_mean"] = float(rooms.mean())
+            entry["rooms_crossed_max"] = int(rooms.max())
+            entry["distinct_scenes"] = len({e.scene_id for e in eps})
+            if split_style(name) is not None:
+                strokes = np.array([e.info["strokes"] for e in eps])
+                entry["strokes_mean"] = float(strokes.mean())
+                entry["strokes_range"] = [int(strokes.min()), int(strokes.max())]
+        out["splits"][name] = entry
+    out["quality"] = dataset.manifest.get("quality", {})
+    return out
+
+
+def format_stats(stats: dict[str, Any]) -> str:
+    """The stats as a Markdown table."""
+    bins = " | ".join(f"{a}-{b} m" for a, b in zip(DISTANCE_BINS, DISTANCE_BINS[1:]))
+    lines = [
+        f"{stats['dataset']}  (hash {stats['hash'][:16]}...)  scenes: {stats['scenes']['seen']} seen, "
+        f"{stats['scenes']['unseen']} unseen",
+        "",
+        f"| split | episodes | scenes | mean d0 (m) | {bins} | rooms crossed (mean / max) "
+        "| strokes per sketch (mean, range) |",
+        "|---|---|---|---|" + "---|" * (len(DISTANCE_BINS) - 1) + "---|---|",
+    ]
+    for name, e in stats["splits"].items():
+        if "geodesic_histogram" not in e:
+            lines.append(f"| {name} | {e['episodes']} (on demand) | {e['scenes']} |" + " |" * (len(DISTANCE_BINS) + 2))
+            continue
+        hist = " | ".join(str(v) for v in e["geodesic_histogram"])
+        strokes = (
+            f"{e['strokes_mean']:.1f} ({e['strokes_range'][0]}-{e['strokes_range'][1]})" if "strokes_mean" in e else ""
+        )
+        lines.append(
+            f"| {name} | {e['episodes']} | {e['distinct_scenes']} | {e['geodesic_mean']:.1f} | {hist} | "
+            f"{e['rooms_crossed_mean']:.1f} / {e['rooms_crossed_max']} | {strokes} |"
+        )
+    q = stats["quality"]
+    if q:
+        lines += ["", "quality checks: " + ", ".join(f"{k} {v}" for k, v in q.items())]
+    return "\n".join(lines)
+
+
+def stats_figure(dataset: Dataset, out: str | Path) -> Path:
+    """Histograms of d0, rooms crossed and strokes per sketch for the val splits."""
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    for name in VAL_SPLITS:
+        eps = dataset.split(name).episodes
+        if name.endswith("_low"):
+            axes[0].hist([e.geodesic_distance for e in eps], bins=np.arange(5, 31, 1), alpha=0.5, label=name[:-4])
+            axes[1].hist([len(set(e.rooms)) for e in eps], bins=np.arange(1.5, 9.5, 1), alpha=0.5, label=name[:-4])
+        axes[2].hist([e.info["strokes"] for e in eps], bins=30, alpha=0.5, label=name)
+    axes[0].set_xlabel("geodesic start-goal distance d0 (m)")
+    axes[1].set_xlabel("rooms crossed by the shortest path")
+    axes[2].set_xlabel("strokes (high) / polygon vertices (low) per sketch")
+    for ax in axes:
+        ax.set_ylabel("episodes")
+        ax.legend()
+    return save_figure(fig, out, f"{dataset.version}: val splits")

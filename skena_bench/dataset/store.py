@@ -1,0 +1,161 @@
+"""A built dataset on disk: manifest, episodes, sketches, checksums; the embedded default."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from skena_bench.dataset.episode import Episode
+from skena_bench.dataset.splits import SPLITS, check_split, episode_group, split_style
+from skena_bench.scenes.procedural import generate_apartment
+from skena_bench.scenes.types import Scene
+
+DATASET_NAME = "sor-procedural"
+DATASET_VERSION = "1"
+EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
+MANIFEST = "manifest.json"
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class DatasetError(RuntimeError):
+    """A dataset on disk is missing, corrupt or from a newer version."""
+
+
+@dataclass(frozen=True, eq=False)
+class SplitView:
+    """One split: its episodes in their fixed order, and their sketches."""
+
+    dataset: Dataset
+    name: str
+
+    @cached_property
+    def episodes(self) -> list[Episode]:
+        """The split's episodes, in order (train: the materialised list, if built)."""
+        group = episode_group(self.name)
+        entry = self.dataset.manifest["episode_files"].get(group)
+        if entry is None:
+            raise DatasetError(
+                f"split {self.name!r} is not materialised in {self.dataset.root}; "
+                "run `skena-bench dataset build --train-episodes N --out DIR` and pass that directory"
+            )
+        data = json.loads((self.dataset.root / entry).read_text())
+        style = split_style(self.name)
+        episodes = []
+        for d in data:
+            ep = Episode.from_dict(d)
+            info = dict(ep.info)
+            if style is not None:
+                info.update(info.pop("sketches")[style.value], sketch_style=style.value)
+            episodes.append(Episode(**{**ep.__dict__, "split": self.name, "info": info}))
+        return episodes
+
+    def __len__(self) -> int:
+        return self.dataset.manifest["splits"][self.name]["episodes"]
+
+    def sketch_image(self, episode: Episode) -> np.ndarray:
+        """The shipped sketch of a val episode, uint8 (S, S, 3) RGB."""
+        path = self.dataset.root / episode.info["sketch_file"]
+        image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if image is None:
+            raise DatasetError(f"cannot read sketch {path}; run `skena-bench dataset verify`")
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+class Dataset:
+    """A SoR-procedural dataset directory (the embedded default when ``root`` is None)."""
+
+    def __init__(self, root: str | Path | None = None):
+        self.root = Path(root) if root is not None else EMBEDDED_ROOT
+        path = self.root / MANIFEST
+        if not path.is_file():
+            raise DatasetError(
+                f"no dataset at {self.root} (missing {MANIFEST}); build one with `skena-bench dataset build`"
+            )
+        self.manifest: dict[str, Any] = json.loads(path.read_text())
+        version = str(self.manifest.get("version"))
+        if version != DATASET_VERSION:
+            raise DatasetError(
+                f"{path} is dataset version {version}; this skena-bench reads version {DATASET_VERSION}. "
+                "Upgrade skena-bench or rebuild the dataset."
+            )
+        self._scenes: dict[str, Scene] = {}
+
+    @property
+    def version(self) -> str:
+        """``sor-procedural-v1``."""
+        return f"{self.manifest['name']}-v{self.manifest['version']}"
+
+    @property
+    def hash(self) -> str:
+        """sha256 over every file checksum and scene hash: identifies the dataset's content."""
+        return self.manifest["dataset_hash"]
+
+    def split(self, name: str) -> SplitView:
+        """One split by name."""
+        check_split(name)
+        if name not in self.manifest["splits"]:
+            raise DatasetError(f"split {name!r} is not in the dataset at {self.root}")
+        return SplitView(self, name)
+
+    def split_names(self) -> list[str]:
+        """Splits present, in the canonical order."""
+        return [s for s in SPLITS if s in self.manifest["splits"]]
+
+    def scene(self, scene_id: str) -> Scene:
+        """A scene of the dataset, regenerated from its seed and checked against the shipped hash."""
+        if scene_id not in self._scenes:
+            entry = self.manifest["scenes"].get(scene_id)
+            if entry is None:
+                raise DatasetError(f"scene {scene_id!r} is not part of {self.version}")
+            scene = generate_apartment(entry["seed"])
+            if scene.content_hash() != entry["content_hash"]:
+                raise DatasetError(
+                    f"scene {scene_id} regenerated with hash {scene.content_hash()[:12]}..., the dataset "
+                    f"expects {entry['content_hash'][:12]}...: this skena-bench's scene generator differs from "
+                    "the one that built the dataset"
+                )
+            self._scenes[scene_id] = scene
+        return self._scenes[scene_id]
+
+    def verify(self) -> list[str]:
+        """Check every file's sha256 and the dataset hash; the list of files checked.
+
+        Raises ``DatasetError`` naming the first file that is missing or differs.
+        """
+        checked = []
+        for rel, expected in sorted(self.manifest["files"].items()):
+            path = self.root / rel
+            if not path.is_file():
+                raise DatasetError(f"missing file {path}")
+            actual = sha256_file(path)
+            if actual != expected:
+                raise DatasetError(f"checksum mismatch for {path}: sha256 {actual}, manifest says {expected}")
+            checked.append(rel)
+        if dataset_hash(self.manifest) != self.hash:
+            raise DatasetError(f"{self.root / MANIFEST}: dataset_hash does not match its file list")
+        return checked
+
+
+def dataset_hash(manifest: dict[str, Any]) -> str:
+    """sha256 of the sorted file checksums and scene hashes."""
+    h = hashlib.sha256()
+    for rel, digest in sorted(manifest["files"].items()):
+        h.update(f"{rel}:{digest}\n".encode())
+    for scene_id, entry in sorted(manifest["scenes"].items()):
+        h.update(f"{scene_id}:{entry['content_hash']}\n".encode())
+    return h.hexdigest()

@@ -1,0 +1,204 @@
+"""The sketch pipeline, stage by stage: occupancy -> layout -> route region -> style -> markers -> checks."""
+
+from __future__ import annotations
+
+import hashlib
+import math
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from skena_bench.dataset.episode import Episode
+from skena_bench.scenes.types import Scene
+from skena_bench.sketch.markers import MarkerStyle, draw_markers, marker_radius
+from skena_bench.sketch.occupancy import DenoiseConfig, OccupancyMap, denoise, occupancy_map
+from skena_bench.sketch.region import RouteRegion, route_region
+from skena_bench.sketch.route import route
+from skena_bench.sketch.strokes import FreehandStyle, draw_strokes, plan_strokes
+from skena_bench.sketch.styles import HighStyle, LowStyle, SketchStyle, draw_low, free_polygons, wall_pieces
+from skena_bench.sketch.transform import CanvasTransform, Distortion, distorted, similarity
+
+PIPELINE_VERSION = 1
+"""Bump when the pipeline's output changes for the same inputs (datasets record it)."""
+
+
+@dataclass(frozen=True)
+class SketchConfig:
+    """Every knob of the pipeline, in one frozen place."""
+
+    size: int = 256
+    """Side of the square sketch, pixels."""
+    cell: float = 0.05
+    """Occupancy cell size, metres."""
+    agent_height: float = 0.88
+    """Height of the occupancy slab, metres."""
+    agent_radius: float = 0.18
+    """Radius the A* route keeps from walls, metres."""
+    denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
+    low: LowStyle = field(default_factory=LowStyle)
+    high: HighStyle = field(default_factory=HighStyle)
+    strokes: FreehandStyle = field(default_factory=FreehandStyle)
+    distortion: Distortion = field(default_factory=Distortion)
+    markers: MarkerStyle = field(default_factory=MarkerStyle)
+    max_attempts: int = 6
+    """Regenerations allowed when a quality check fails, before the episode is dropped."""
+    max_marker_ink: float = 0.35
+    """A marker is buried when more than this fraction of its disc is covered by strokes."""
+
+
+@dataclass(frozen=True, eq=False)
+class Sketch:
+    """A finished sketch and its data (SPEC section 2)."""
+
+    image: np.ndarray
+    """uint8 (S, S, 3)."""
+    start: np.ndarray
+    """float32 (2,), start marker centre (x, y) in [0, 1]."""
+    goal: np.ndarray
+    """float32 (2,), goal marker centre in [0, 1]."""
+    heading: float
+    """Start heading as drawn, radians counter-clockwise from the image +x as displayed."""
+    style: SketchStyle
+    room_ids: tuple[int, ...]
+    """Rooms shown (those the route crosses)."""
+    strokes: int
+    """Pen strokes (high) or polygon edges (low) drawn."""
+    attempts: int
+    """1 when the first drawing passed every check."""
+
+
+@dataclass(frozen=True, eq=False)
+class SketchStages:
+    """Every intermediate product, for figures and ``skena-bench sketch show``."""
+
+    occupancy: OccupancyMap
+    layout: OccupancyMap
+    route: np.ndarray
+    region: RouteRegion
+
+
+class SketchQualityError(RuntimeError):
+    """No drawing of this episode passed the quality checks."""
+
+
+def layout_of(scene: Scene, config: SketchConfig) -> tuple[OccupancyMap, OccupancyMap]:
+    """(occupancy, denoised layout) of a scene, computed once per scene and config."""
+    key = ("sketch-layout", config.cell, config.agent_height, config.denoise)
+    if key not in scene._cache:
+        occ = occupancy_map(scene, config.cell, config.agent_height)
+        scene._cache[key] = (occ, denoise(occ, config.denoise))
+    return scene._cache[key]
+
+
+def stages(scene: Scene, episode: Episode, config: SketchConfig | None = None) -> SketchStages:
+    """Stages 1-2 for an episode: occupancy, layout, A* route and the kept region."""
+    cfg = config or SketchConfig()
+    occ, layout = layout_of(scene, cfg)
+    path = route(layout, episode.start_position, episode.goal_position, cfg.agent_radius)
+    return SketchStages(occupancy=occ, layout=layout, route=path, region=route_region(scene, layout, path))
+
+
+def episode_rng(episode_id: str, style: SketchStyle, seed: int, attempt: int) -> np.random.Generator:
+    """The generator for one drawing: a function of the episode, style, seed and attempt only."""
+    digest = hashlib.sha256(f"{episode_id}|{style.value}|{seed}".encode()).digest()
+    return np.random.default_rng([int.from_bytes(digest[:8], "little"), attempt, PIPELINE_VERSION])
+
+
+def _region_points(region: RouteRegion, episode: Episode) -> np.ndarray:
+    return np.concatenate(
+        [np.asarray(r.polygon) for r in region.rooms] + [np.array([episode.start_position, episode.goal_position])]
+    )
+
+
+def _free_mask(polygons: list[np.ndarray], transform: CanvasTransform, size: int) -> np.ndarray:
+    """Canvas pixels inside the drawn floor (even-odd fill, so obstacle holes stay out)."""
+    mask = np.zeros((size, size), dtype=np.uint8)
+    cv2.fillPoly(mask, [np.round(transform(p) * 16).astype(np.int32) for p in polygons], 1, shift=4)
+    return mask.astype(bool)
+
+
+def _quality_problem(
+    ink: np.ndarray, free: np.ndarray, start_px: np.ndarray, goal_px: np.ndarray, radius: int, style, cfg: SketchConfig
+) -> str | None:
+    """Why this drawing fails the automated review, or None when it passes."""
+    size = ink.shape[0]
+    yy, xx = np.mgrid[0:size, 0:size]
+    for name, p in (("start", start_px), ("goal", goal_px)):
+        if not (radius <= p[0] < size - radius and radius <= p[1] < size - radius):
+            return f"{name} marker off the canvas"
+        r, c = int(p[1]), int(p[0])
+        if not free[r, c]:
+            return f"{name} marker not on the sketch's free space"
+        disc = (xx - p[0]) ** 2 + (yy - p[1]) ** 2 <= radius**2
+        if ink[disc].mean() > cfg.max_marker_ink:
+            return f"{name} marker buried in strokes"
+    if style is SketchStyle.LOW:
+        open_paper = ~cv2.dilate(ink.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        count, labels = cv2.connectedComponents(open_paper.astype(np.uint8), connectivity=4)
+        s = labels[int(start_px[1]), int(start_px[0])]
+        g = labels[int(goal_px[1]), int(goal_px[0])]
+        if s == 0 or s != g:
+            return "start and goal not connected through the sketch's free space"
+        if s == labels[0, 0]:
+            return "start lies outside the drawn layout"
+    return None
+
+
+def draw_sketch(
+    scene: Scene,
+    episode: Episode,
+    style: SketchStyle | str,
+    seed: int = 0,
+    config: SketchConfig | None = None,
+    stage_data: SketchStages | None = None,
+) -> Sketch:
+    """The episode's sketch in ``style``; regenerated until it passes the quality checks.
+
+    Raises ``SketchQualityError`` when ``config.max_attempts`` drawings all fail.
+    """
+    cfg = config or SketchConfig()
+    style = SketchStyle(style)
+    st = stage_data or stages(scene, episode, cfg)
+    points = _region_points(st.region, episode)
+    size = cfg.size
+    problems = []
+    low_polygons = free_polygons(st.region, st.layout, cfg.low)
+    pieces = wall_pieces(st.region, st.layout, cfg.high) if style is SketchStyle.HIGH else []
+    for attempt in range(cfg.max_attempts):
+        rng = episode_rng(episode.episode_id, style, seed, attempt)
+        canvas = np.full((size, size, 3), 255, dtype=np.uint8)
+        if style is SketchStyle.LOW:
+            transform = similarity(st.region.bounds, points, size)
+            ink = draw_low(canvas, low_polygons, transform, cfg.low)
+            n_strokes = sum(len(p) for p in low_polygons)
+            free = _free_mask(low_polygons, transform, size)
+        else:
+            transform = distorted(st.region.bounds, points, size, rng, cfg.distortion)
+            polylines = [transform(p) for p in pieces]
+            planned = plan_strokes(polylines, rng, cfg.strokes, size)
+            ink = draw_strokes(canvas, planned)
+            n_strokes = len(planned)
+            free = _free_mask([np.asarray(r.polygon) for r in st.region.rooms], transform, size)
+        start_px = transform(np.array([episode.start_position]))[0]
+        goal_px = transform(np.array([episode.goal_position]))[0]
+        heading = transform.heading(episode.start_position, episode.start_heading)
+        radius = marker_radius(size, cfg.markers)
+        problem = _quality_problem(ink, free, start_px, goal_px, radius, style, cfg)
+        if problem is None:
+            draw_markers(canvas, start_px, heading, goal_px, cfg.markers)
+            return Sketch(
+                image=canvas,
+                start=(start_px / size).astype(np.float32),
+                goal=(goal_px / size).astype(np.float32),
+                heading=float(math.atan2(math.sin(heading), math.cos(heading))),
+                style=style,
+                room_ids=st.region.room_ids,
+                strokes=n_strokes,
+                attempts=attempt + 1,
+            )
+        problems.append(problem)
+    raise SketchQualityError(
+        f"episode {episode.episode_id}: no {style.value} sketch passed the checks in {cfg.max_attempts} attempts "
+        f"({'; '.join(sorted(set(problems)))})"
+    )

@@ -1,0 +1,174 @@
+"""SoR-procedural: a tiny build made in the test, and the embedded default dataset."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from skena_bench.config import TaskConfig
+from skena_bench.dataset.build import DatasetConfig, build_dataset, expert_solves, make_episode
+from skena_bench.dataset.splits import SPLITS, VAL_SPLITS
+from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError, sha256_file
+from skena_bench.env import SkeNaEnv
+
+TINY = DatasetConfig.with_scene_count(3, val_episodes=3)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Dataset:
+    root = tmp_path_factory.mktemp("ds") / "tiny"
+    build_dataset(root, TINY, materialise_train=3, progress=False)
+    return Dataset(root)
+
+
+@pytest.fixture(scope="module")
+def embedded() -> Dataset:
+    return Dataset()
+
+
+def test_build_is_reproducible(tiny, tmp_path):
+    again = Dataset(build_dataset(tmp_path / "again", TINY, materialise_train=3, progress=False).parent)
+    assert again.manifest["files"] == tiny.manifest["files"]
+    assert again.hash == tiny.hash
+
+
+def test_build_refuses_to_overwrite(tiny):
+    with pytest.raises(FileExistsError, match="overwrite"):
+        build_dataset(tiny.root, TINY, progress=False)
+
+
+def test_verify_names_the_corrupted_file(tiny, tmp_path):
+    root = tmp_path / "copy"
+    shutil.copytree(tiny.root, root)
+    assert len(Dataset(root).verify()) == len(tiny.manifest["files"])
+    victim = root / "sketches" / "val_unseen_high" / "00001.png"
+    data = bytearray(victim.read_bytes())
+    data[len(data) // 2] ^= 0x01
+    victim.write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match="val_unseen_high/00001.png"):
+        Dataset(root).verify()
+    victim.unlink()
+    with pytest.raises(DatasetError, match="missing file .*00001.png"):
+        Dataset(root).verify()
+
+
+def test_newer_dataset_version_is_refused(tiny, tmp_path):
+    root = tmp_path / "newer"
+    shutil.copytree(tiny.root, root)
+    manifest = json.loads((root / "manifest.json").read_text())
+    manifest["version"] = "99"
+    (root / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="version 99"):
+        Dataset(root)
+    with pytest.raises(DatasetError, match="no dataset"):
+        Dataset(tmp_path / "nowhere")
+
+
+def test_tiny_splits_and_episodes(tiny):
+    assert tiny.split_names() == list(SPLITS)
+    assert len(tiny.split("train").episodes) == 3
+    for name in VAL_SPLITS:
+        eps = tiny.split(name).episodes
+        assert len(eps) == 3 and all(e.split == name for e in eps)
+    with pytest.raises(ValueError, match="Did you mean 'val_seen_low'"):
+        tiny.split("val_seen_lo")
+
+
+def test_train_episodes_are_deterministic_and_not_val(tiny):
+    a = make_episode(TINY, "train", 7, with_sketches=False)[0]
+    b = make_episode(TINY, "train", 7, with_sketches=False)[0]
+    assert a == b
+    val = {(e.start_position, e.goal_position) for e in tiny.split("val_seen_low").episodes}
+    train = [make_episode(TINY, "train", i, with_sketches=False)[0] for i in range(10)]
+    assert not val & {(e.start_position, e.goal_position) for e in train}
+
+
+# --- the embedded default -------------------------------------------------------------------
+
+
+def test_embedded_dataset_verifies(embedded):
+    assert embedded.root == EMBEDDED_ROOT
+    assert len(embedded.verify()) == 4 * 400 + 2
+    for name in VAL_SPLITS:
+        assert len(embedded.split(name)) == 400
+    assert embedded.manifest["splits"]["train"]["episodes"] >= 10_000
+
+
+def test_embedded_scene_partition(embedded):
+    scenes = embedded.manifest["scenes"]
+    assert sum(s["group"] == "seen" for s in scenes.values()) == 60
+    assert sum(s["group"] == "unseen" for s in scenes.values()) == 11
+    seen = {k for k, s in scenes.items() if s["group"] == "seen"}
+    unseen = set(scenes) - seen
+    assert {e.scene_id for e in embedded.split("val_seen_low").episodes} <= seen
+    assert {e.scene_id for e in embedded.split("val_unseen_low").episodes} <= unseen
+    train_cfg = DatasetConfig(seed=embedded.manifest["config"]["seed"])
+    train = [make_episode(train_cfg, "train", i, with_sketches=False)[0] for i in range(0, 600, 37)]
+    assert {e.scene_id for e in train} <= seen
+
+
+def test_embedded_scenes_regenerate_bit_exactly(embedded):
+    for scene_id in embedded.manifest["scenes"]:
+        embedded.scene(scene_id)  # raises DatasetError on a hash mismatch
+
+
+def test_every_val_episode_is_valid_and_expert_solvable(embedded):
+    task = TaskConfig()
+    for group in ("val_seen_low", "val_unseen_low"):
+        for ep in embedded.split(group).episodes:
+            assert 5.0 <= ep.geodesic_distance <= 30.0, ep.episode_id
+            assert len(set(ep.rooms)) >= 2, ep.episode_id
+            assert ep.geodesic_distance >= 1.1 * ep.euclidean_distance
+            assert expert_solves(embedded.scene(ep.scene_id), ep, task), ep.episode_id
+
+
+def test_low_and_high_share_episodes_and_rooms(embedded):
+    for group in ("val_seen", "val_unseen"):
+        low, high = embedded.split(f"{group}_low").episodes, embedded.split(f"{group}_high").episodes
+        assert [e.episode_id for e in low] == [e.episode_id for e in high]
+        assert all(a.info["room_ids"] == b.info["room_ids"] for a, b in zip(low, high))
+        assert all(a.info["sketch_file"] != b.info["sketch_file"] for a, b in zip(low, high))
+
+
+def test_high_sketches_are_not_one_template(embedded):
+    view = embedded.split("val_unseen_high")
+    eps = view.episodes[:12]
+    digests = {sha256_file(embedded.root / e.info["sketch_file"]) for e in eps}
+    assert len(digests) == len(eps)
+    strokes = [e.info["strokes"] for e in view.episodes]
+    assert len(set(strokes)) > 10
+    image = view.sketch_image(eps[0])
+    assert image.shape == (256, 256, 3) and image.dtype == np.uint8
+
+
+def test_env_iterates_a_split_in_order(embedded):
+    env = SkeNaEnv(split="val_unseen_high", resolution=32)
+    view = embedded.split("val_unseen_high")
+    for k in range(3):
+        obs, info = env.reset()
+        ep = view.episodes[k]
+        assert info["episode_id"] == ep.episode_id
+        assert np.array_equal(obs["sketch"], view.sketch_image(ep))
+        assert obs["sketch_start"] == pytest.approx(ep.info["sketch_start"], abs=1e-6)
+    obs, info = env.reset(options={"episode_index": 0})
+    assert info["episode_id"] == view.episodes[0].episode_id
+    with pytest.raises(ValueError, match="episode_index"):
+        env.reset(options={"episode_index": 400})
+
+
+def test_env_train_split_on_demand():
+    env = SkeNaEnv(split="train", resolution=32, sketch_style="high")
+    obs, info = env.reset(seed=3)
+    again = SkeNaEnv(split="train", resolution=32, sketch_style="high")
+    obs2, info2 = again.reset(seed=3)
+    assert info["episode_id"] == info2["episode_id"] and info["episode_id"].startswith("train-")
+    assert np.array_equal(obs["sketch"], obs2["sketch"])
+
+
+def test_more_rooms_more_strokes_across_the_dataset(embedded):
+    from scipy.stats import spearmanr
+
+    eps = embedded.split("val_seen_high").episodes + embedded.split("val_unseen_high").episodes
+    rho = spearmanr([len(set(e.info["room_ids"])) for e in eps], [e.info["strokes"] for e in eps])[0]
+    assert rho > 0.5
