@@ -21,6 +21,8 @@ DATASET_NAME = "sor-procedural"
 DATASET_VERSION = "1"
 EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
 MANIFEST = "manifest.json"
+EMBEDDED_MANIFEST_SHA256 = "3d0b5a8d9a76175f77c2419a0bbc250a140df26adb04d914d0b576f1dbe06914"
+"""sha256 of the embedded manifest: the one checksum the manifest cannot carry itself (rebuilds update it)."""
 
 
 def sha256_file(path: Path) -> str:
@@ -138,6 +140,8 @@ class Dataset:
         Raises ``DatasetError`` naming the first file that is missing or differs.
         """
         checked = []
+        if self.root.resolve() == EMBEDDED_ROOT and sha256_file(self.root / MANIFEST) != EMBEDDED_MANIFEST_SHA256:
+            raise DatasetError(f"checksum mismatch for {self.root / MANIFEST}: not the manifest this release ships")
         for rel, expected in sorted(self.manifest["files"].items()):
             path = self.root / rel
             if not path.is_file():
