@@ -15,14 +15,14 @@ $(BIN)/skena-bench: pyproject.toml
 	touch $@
 
 demo: $(BIN)/skena-bench
-	$(BIN)/skena-bench rollout --agent expert --episodes 5 --out runs/demo.json
+	$(BIN)/skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --out runs/demo.json --overwrite
 
 test: $(BIN)/skena-bench
 	$(BIN)/python -m pytest -q
 
 lint: $(BIN)/skena-bench
-	$(BIN)/ruff check skena_bench tests benchmarks docs
-	$(BIN)/ruff format --check skena_bench tests benchmarks docs
+	$(BIN)/ruff check skena_bench baselines tests benchmarks docs examples
+	$(BIN)/ruff format --check skena_bench baselines tests benchmarks docs examples
 
 bench: $(BIN)/skena-bench
 	$(BIN)/skena-bench bench

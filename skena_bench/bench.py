@@ -1,10 +1,15 @@
-"""Speed benchmark: env steps/s beside the raw renderer's frames/s, so env overhead is visible."""
+"""Speed benchmark: env steps/s beside the raw renderer's frames/s, worker scaling, memory per env."""
 
 from __future__ import annotations
 
+import json
 import os
 import platform
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -35,13 +40,14 @@ def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "ti
     env = SkeNaEnv(resolution=resolution, renderer=renderer)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
+    assert env._camera is not None
+    env._camera.render_raw(*env.position, env.yaw)  # compile / warm up outside the timing
     step_time = render_time = 0.0
     for _ in range(steps):
         action = int(rng.choice([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
         t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
         t1 = time.perf_counter()
-        assert env._camera is not None
         env._camera.render_raw(*env.position, env.yaw)
         t2 = time.perf_counter()
         step_time += t1 - t0
@@ -61,25 +67,115 @@ def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "ti
     }
 
 
+def renderer_agreement(scenes: int = 20, poses: int = 25, seed: int = 0, resolution: int = 128) -> dict[str, Any]:
+    """Render the same random navigable poses with ``tiny`` and ``fast`` on procedural scenes; agreement stats."""
+    from skena_bench.config import TaskConfig
+    from skena_bench.scenes.procedural import generate_apartment
+    from skena_bench.sim.camera import Camera
+    from skena_bench.sim.fast_render import FastDepthCamera
+    from skena_bench.sim.world import World
+
+    camera = TaskConfig().with_resolution(resolution).camera
+    rng = np.random.default_rng(seed)
+    within, medians, maxima = [], [], []
+    for k in range(scenes):
+        scene = generate_apartment(int(rng.integers(2**31)) if k else seed)
+        world = World(scene)
+        tiny, fast = Camera(world.client, camera), FastDepthCamera(scene, camera)
+        grid = scene.navigability()
+        cells = np.argwhere(grid.navigable)
+        for _ in range(poses):
+            r, c = cells[rng.integers(len(cells))]
+            x, y = (float(v) for v in grid.to_world(r, c))
+            yaw = float(rng.uniform(-np.pi, np.pi))
+            diff = np.abs(tiny.render(x, y, yaw).depth - fast.render(x, y, yaw).depth)
+            within.append(float((diff <= 0.03).mean()))
+            medians.append(float(np.median(diff)))
+            maxima.append(float(diff.max()))
+        world.close()
+    return {
+        "scenes": scenes,
+        "poses": scenes * poses,
+        "resolution": resolution,
+        "pixels_within_3cm_mean": float(np.mean(within)),
+        "pixels_within_3cm_worst_pose": float(np.min(within)),
+        "median_abs_diff_m": float(np.median(medians)),
+        "max_abs_diff_m": float(np.max(maxima)),
+    }
+
+
+def bench_workers(episodes: int, workers: tuple[int, ...], renderer: str) -> list[dict[str, Any]]:
+    """Episodes per minute of the runner with the random agent on val_seen_low, per worker count (startup included)."""
+    from skena_bench.eval.runner import EvalConfig, run_eval
+
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in workers:
+            config = EvalConfig(agent="random", split="val_seen_low", episodes=episodes, workers=k,
+                                out=str(Path(tmp) / f"w{k}.json"), renderer=renderer)  # fmt: skip
+            t0 = time.perf_counter()
+            run_eval(config, progress=False)
+            wall = time.perf_counter() - t0
+            rows.append({"workers": k, "episodes": episodes, "seconds": wall, "episodes_per_min": 60 * episodes / wall})
+    return rows
+
+
+_MEMORY_PROBE = """
+import json, resource, sys
+from skena_bench.env import SkeNaEnv
+def rss():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+before = rss()
+envs = []
+for k in range(2):
+    env = SkeNaEnv(resolution=128, renderer=sys.argv[1])
+    env.reset(seed=k)
+    for _ in range(100):
+        env.step(1 if _ % 3 else 2)
+    envs.append(rss())
+print(json.dumps({"after_imports_mb": before, "one_env_mb": envs[0], "two_envs_mb": envs[1]}))
+"""
+
+
+def bench_memory(renderer: str) -> dict[str, Any]:
+    """Peak resident memory of a fresh process with one and with two envs (128 px, 100 steps each)."""
+    out = subprocess.run([sys.executable, "-c", _MEMORY_PROBE, renderer], capture_output=True, text=True, check=True)
+    mem = json.loads(out.stdout.strip().splitlines()[-1])
+    mem["renderer"] = renderer
+    mem["per_extra_env_mb"] = mem["two_envs_mb"] - mem["one_env_mb"]
+    return mem
+
+
 def run_benchmark(
-    resolutions: tuple[int, ...] = (64, 128, 256), steps: int = 300, seed: int = 0, renderer: str = "tiny"
+    resolutions: tuple[int, ...] = (64, 128, 256),
+    steps: int = 300,
+    seed: int = 0,
+    renderers: tuple[str, ...] = ("tiny", "fast"),
+    worker_episodes: int = 120,
+    workers: tuple[int, ...] = (1, 2),
+    agreement_scenes: int = 20,
 ) -> dict[str, Any]:
-    """The benchmark report: one row per resolution and a description of the machine."""
-    rows = [bench_resolution(r, steps, seed, renderer) for r in resolutions]
+    """The whole report: renderers x resolutions, runner scaling over workers, memory per env, renderer agreement."""
+    rows = [bench_resolution(r, steps, seed, name) for name in renderers for r in resolutions]
+    scaling = bench_workers(worker_episodes, workers, renderers[0]) if worker_episodes else []
+    agreement = renderer_agreement(agreement_scenes) if agreement_scenes and "fast" in renderers else None
     return {
         "skena_bench_version": skena_bench.__version__,
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "python": platform.python_version()},
         "rows": rows,
+        "workers": scaling,
+        "memory": [bench_memory(name) for name in renderers],
+        "agreement": agreement,
     }
 
 
 def format_report(report: dict[str, Any]) -> str:
-    """The report as a Markdown table."""
+    """The report as Markdown tables."""
     m = report["machine"]
     lines = [
-        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}; one process, one core",
+        f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}",
         "",
-        "| renderer | resolution | env steps/s | raw render frames/s | env overhead |",
+        "| renderer | resolution | env steps/s (one process) | raw render frames/s | env overhead |",
         "|---|---|---|---|---|",
     ]
     for r in report["rows"]:
@@ -87,4 +183,32 @@ def format_report(report: dict[str, Any]) -> str:
             f"| {r['renderer']} | {r['resolution']}x{r['resolution']} | {r['env_steps_per_s']:.0f} | "
             f"{r['raw_render_fps']:.0f} | {100 * r['env_overhead']:+.1f} % |"
         )
+    if report["workers"]:
+        base = report["workers"][0]["episodes_per_min"]
+        lines += [
+            "",
+            "| runner workers | episodes | wall time (s) | episodes/min | speed-up |",
+            "|---|---|---|---|---|",
+        ]
+        for w in report["workers"]:
+            lines.append(
+                f"| {w['workers']} | {w['episodes']} | {w['seconds']:.1f} | {w['episodes_per_min']:.0f} | "
+                f"{w['episodes_per_min'] / base:.2f}x |"
+            )
+    lines += ["", "| renderer | process after imports (MB) | with one env (MB) | each further env (MB) |",
+              "|---|---|---|---|"]  # fmt: skip
+    for mem in report["memory"]:
+        lines.append(
+            f"| {mem['renderer']} | {mem['after_imports_mb']:.0f} | {mem['one_env_mb']:.0f} | "
+            f"{mem['per_extra_env_mb']:.0f} |"
+        )
+    a = report.get("agreement")
+    if a:
+        lines += [
+            "",
+            f"fast vs tiny depth on {a['poses']} random poses in {a['scenes']} procedural scenes "
+            f"({a['resolution']}x{a['resolution']}): {100 * a['pixels_within_3cm_mean']:.2f} % of pixels within 3 cm "
+            f"(worst pose {100 * a['pixels_within_3cm_worst_pose']:.2f} %), median |difference| "
+            f"{1000 * a['median_abs_diff_m']:.3f} mm, max {100 * a['max_abs_diff_m']:.1f} cm",
+        ]
     return "\n".join(lines)

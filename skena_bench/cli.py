@@ -6,11 +6,17 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+from skena_bench.config import RENDERERS
 from skena_bench.metrics import format_table
 
+RENDERER_HELP = "tiny (PyBullet CPU, the reference), fast (column ray caster, depth only), egl (PyBullet GPU)"
+
 EXAMPLES = {
-    "rollout": "example: skena-bench rollout --agent expert --episodes 5 --out runs/demo.json",
-    "bench": "example: skena-bench bench --steps 300",
+    "eval": "example: skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --workers 2",
+    "validate": "example: skena-bench validate results/oracle_val_unseen_high.json",
+    "leaderboard": "example: skena-bench leaderboard leaderboard/results --out leaderboard",
+    "ls agents": "example: skena-bench ls agents",
+    "bench": "example: skena-bench bench --steps 300 --renderers tiny fast",
     "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2",
     "dataset stats": "example: skena-bench dataset stats --figure stats.png",
     "dataset verify": "example: skena-bench dataset verify --data my-sor",
@@ -20,37 +26,24 @@ EXAMPLES = {
 }
 
 
-def _rollout(args: argparse.Namespace) -> int:
-    from skena_bench.rollout import RolloutConfig, run_rollouts, write_json_atomic
-
-    config = RolloutConfig(
-        agent=args.agent, episodes=args.episodes, seed=args.seed, resolution=args.resolution, renderer=args.renderer
-    )
-    result = run_rollouts(config, progress=not args.quiet)
-    for r in result["episodes"]:
-        print(
-            f"{r['episode_id']:<26} d0={r['geodesic_distance']:5.2f} m  steps={r['steps']:3d}  "
-            f"success={int(r['success'])}  spl={r['spl']:.3f}  dtg={r['dtg']:.2f} m"
-        )
-    print(f"\nagent={config.agent}  task v{result['task_version']}  fresh procedural episodes (seed {config.seed})")
-    print(format_table(result["aggregates"]))
-    if args.out:
-        path = write_json_atomic(result, args.out)
-        print(f"wrote {path}")
-    return 0
-
-
 def _bench(args: argparse.Namespace) -> int:
     from skena_bench.bench import format_report, run_benchmark
 
     report = run_benchmark(
-        resolutions=tuple(args.resolutions), steps=args.steps, seed=args.seed, renderer=args.renderer
+        resolutions=tuple(args.resolutions),
+        steps=args.steps,
+        seed=args.seed,
+        renderers=tuple(args.renderers),
+        worker_episodes=args.worker_episodes,
+        agreement_scenes=args.agreement_scenes,
     )
     print(format_report(report))
     if args.out:
-        from skena_bench.rollout import write_json_atomic
+        from pathlib import Path
 
-        print(f"wrote {write_json_atomic(report, args.out)}")
+        from skena_bench.eval.runner import write_json_atomic
+
+        print(f"wrote {write_json_atomic(report, Path(args.out))}")
     return 0
 
 
@@ -102,7 +95,63 @@ def _print_splits(data) -> int:
 def _ls(args: argparse.Namespace) -> int:
     if args.what == "splits":
         return _print_splits(args.data)
-    raise ValueError(f"unknown listing {args.what!r}")
+    from skena_bench.agents import load_agent_class, registered_agents
+
+    print(f"{'agent':<16} {'privileged':<10}  target")
+    for name, target in registered_agents().items():
+        privileged = bool(getattr(load_agent_class(name), "privileged", False))
+        print(f"{name:<16} {'yes' if privileged else 'no':<10}  {target}")
+    return 0
+
+
+def _eval(args: argparse.Namespace) -> int:
+    from skena_bench.eval.runner import EvalConfig, run_eval
+
+    config = EvalConfig(
+        agent=args.agent,
+        split=args.split,
+        episodes=args.episodes,
+        workers=args.workers,
+        seed=args.seed,
+        out=args.out,
+        resume=args.resume,
+        overwrite=args.overwrite,
+        renderer=args.renderer,
+        resolution=args.resolution,
+        checkpoint=args.checkpoint,
+        fail_fast=args.fail_fast,
+        record=args.record,
+        record_gif=args.record_gif,
+        data=args.data,
+    )
+    results, path = run_eval(config, progress=not args.quiet)
+    agent = results["agent"]
+    print(f"\n{agent['name']} {agent['version']}{' (privileged)' if agent['privileged'] else ''} on {results['split']}"
+          f"  [{results['dataset']['version']}, task v{results['task']['version']}, seed {config.seed}]")  # fmt: skip
+    print(format_table(results["aggregates"]))
+    print(f"wrote {path}")
+    errors = results["aggregates"]["errors"]
+    if errors:
+        print(f"{errors} episode(s) ended in an agent error; see 'error' in the results file", file=sys.stderr)
+        return 3
+    return 0
+
+
+def _validate(args: argparse.Namespace) -> int:
+    from skena_bench.eval.schema import load_results
+
+    r = load_results(args.file)
+    print(f"{args.file}: valid (schema_version {r['schema_version']}, {r['aggregates']['episodes']} episodes)")
+    return 0
+
+
+def _leaderboard(args: argparse.Namespace) -> int:
+    from skena_bench.eval.leaderboard import write_leaderboard
+
+    csv, md, board = write_leaderboard(args.paths, args.out)
+    print(md.read_text())
+    print(f"wrote {csv} and {md} ({len(board)} rows)")
+    return 0
 
 
 def _find_episode(data, split: str, episode: str):
@@ -146,25 +195,43 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="skena-bench", description="Sketch-map navigation benchmark.")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser(
-        "rollout",
-        help="play fresh episodes with a built-in policy and print the metrics",
-        epilog=EXAMPLES["rollout"],
-    )
-    p.add_argument("--agent", choices=["expert", "random"], default="expert", help="policy to roll out")
-    p.add_argument("--episodes", type=int, default=5, help="number of episodes")
-    p.add_argument("--seed", type=int, default=0, help="episode i is reset with seed+i")
-    p.add_argument("--resolution", type=int, default=128, help="depth resolution in pixels (32..640)")
-    p.add_argument("--renderer", choices=["tiny", "egl"], default="tiny", help="PyBullet renderer")
-    p.add_argument("--out", help="write the per-episode records and aggregates to this JSON file")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=_rollout)
+    e = sub.add_parser("eval", help="evaluate an agent on a split and write the results file", epilog=EXAMPLES["eval"])
+    e.add_argument("--agent", required=True, help="registered name, package.module:Class or path/to/file.py:Class")
+    e.add_argument("--split", required=True, help="val_seen_low, val_seen_high, val_unseen_low or val_unseen_high")
+    e.add_argument("--episodes", type=int, help="the split's first N episodes in its fixed order (default: all)")
+    e.add_argument("--workers", type=int, default=1, help="worker processes")
+    e.add_argument("--seed", type=int, default=0, help="episode i gives the agent seed seed+i")
+    e.add_argument("--out", help="results file (default: results/<agent>_<split>.json)")
+    e.add_argument("--resume", action="store_true", help="continue a killed run from its sidecar log")
+    e.add_argument("--overwrite", action="store_true", help="replace an existing results file")
+    e.add_argument("--renderer", choices=RENDERERS, default="tiny", help=RENDERER_HELP)
+    e.add_argument("--resolution", type=int, default=128, help="depth resolution in pixels")
+    e.add_argument("--checkpoint", help="passed to the agent as checkpoint=")
+    e.add_argument("--fail-fast", action="store_true", help="stop at the first agent error")
+    e.add_argument("--record", help="directory for per-episode pictures (path over the layout beside the sketch)")
+    e.add_argument("--record-gif", action="store_true", help="with --record: also a GIF of the depth frames")
+    e.add_argument("--data", help="dataset directory (default: the dataset embedded in the package)")
+    e.add_argument("--quiet", action="store_true", help="no progress bar")
+    e.set_defaults(func=_eval)
 
-    b = sub.add_parser("bench", help="measure env steps/s and raw render frames/s", epilog=EXAMPLES["bench"])
+    v = sub.add_parser("validate", help="check a results file against the schema", epilog=EXAMPLES["validate"])
+    v.add_argument("file", help="results JSON file")
+    v.set_defaults(func=_validate)
+
+    lb = sub.add_parser("leaderboard", help="results files to leaderboard.csv and leaderboard.md",
+                        epilog=EXAMPLES["leaderboard"])  # fmt: skip
+    lb.add_argument("paths", nargs="*", default=["leaderboard/results"], help="results files or directories")
+    lb.add_argument("--out", default="leaderboard", help="directory for leaderboard.csv and leaderboard.md")
+    lb.set_defaults(func=_leaderboard)
+
+    b = sub.add_parser("bench", help="env steps/s and raw frames/s per renderer, worker scaling, memory per env",
+                       epilog=EXAMPLES["bench"])  # fmt: skip
     b.add_argument("--resolutions", type=int, nargs="+", default=[64, 128, 256], help="square image sizes")
     b.add_argument("--steps", type=int, default=300, help="steps timed per resolution")
     b.add_argument("--seed", type=int, default=0, help="seed of the benchmark episodes and actions")
-    b.add_argument("--renderer", choices=["tiny", "egl"], default="tiny", help="PyBullet renderer")
+    b.add_argument("--renderers", nargs="+", choices=RENDERERS, default=["tiny", "fast"], help="renderers to time")
+    b.add_argument("--worker-episodes", type=int, default=120, help="episodes per runner scaling run (0: skip)")
+    b.add_argument("--agreement-scenes", type=int, default=20, help="scenes for the fast-vs-tiny check (0: skip)")
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)
 
@@ -189,8 +256,10 @@ def build_parser() -> argparse.ArgumentParser:
     dv.add_argument("--data", help=data_help)
     dv.set_defaults(func=_dataset_verify)
 
-    ls = sub.add_parser("ls", help="list what can be evaluated", epilog=EXAMPLES["ls splits"])
-    ls.add_argument("what", choices=["splits"], help="what to list")
+    ls = sub.add_parser(
+        "ls", help="list what can be evaluated", epilog=EXAMPLES["ls splits"] + "; " + EXAMPLES["ls agents"]
+    )
+    ls.add_argument("what", choices=["splits", "agents"], help="what to list")
     ls.add_argument("--data", help=data_help)
     ls.set_defaults(func=_ls)
 
@@ -219,7 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, RuntimeError, FileNotFoundError, FileExistsError) as exc:
+    except (ValueError, RuntimeError, FileNotFoundError, FileExistsError, TypeError) as exc:
         print(f"skena-bench {args.command}: error: {exc}", file=sys.stderr)
         return 2
 

@@ -14,7 +14,9 @@ from typing import Any, Literal
 
 TASK_VERSION = "1"
 
-RendererName = Literal["tiny", "egl"]
+RendererName = Literal["tiny", "egl", "fast"]
+"""``tiny``: PyBullet's CPU TinyRenderer (the reference); ``egl``: PyBullet on a GPU; ``fast``: a ray caster."""
+RENDERERS = ("tiny", "egl", "fast")
 
 
 @dataclass(frozen=True)

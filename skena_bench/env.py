@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from skena_bench.config import OdometryNoise, RendererName, TaskConfig
+from skena_bench.config import RENDERERS, OdometryNoise, RendererName, TaskConfig
 from skena_bench.dataset.episode import Episode
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
 from skena_bench.dataset.splits import check_split
@@ -24,7 +24,8 @@ from skena_bench.nav.expert import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
-from skena_bench.sim.camera import Camera
+from skena_bench.sim.camera import Camera, make_camera
+from skena_bench.sim.fast_render import FastDepthCamera
 from skena_bench.sim.world import World
 from skena_bench.sketch.pipeline import SketchConfig, SketchQualityError, draw_sketch
 from skena_bench.sketch.styles import SketchStyle
@@ -127,6 +128,10 @@ class SkeNaEnv(gym.Env):
             sketch_size=sketch_size,
             odometry_noise=odometry_noise or base.odometry_noise,
         )
+        if renderer not in RENDERERS:
+            raise ValueError(f"unknown renderer {renderer!r}; choose one of {', '.join(RENDERERS)}")
+        if renderer == "fast" and (rgb or base.rgb):
+            raise ValueError("renderer='fast' renders depth only; use renderer='tiny' (or 'egl') with rgb=True")
         self.renderer = renderer
         self.render_mode = render_mode
         self.scene_seeds = tuple(int(s) for s in (scene_seeds if scene_seeds is not None else SEEN_SCENE_SEEDS))
@@ -137,7 +142,7 @@ class SkeNaEnv(gym.Env):
         self._scenes = _SceneCache()
         self._geodesics = GeodesicCache()
         self._world: World | None = None
-        self._camera: Camera | None = None
+        self._camera: Camera | FastDepthCamera | None = None
         self._episode: Episode | None = None
         self._done = True
 
@@ -186,8 +191,8 @@ class SkeNaEnv(gym.Env):
             return
         if self._world is not None:
             self._world.close()
-        self._world = World(scene, self.task)
-        self._camera = Camera(self._world.client, self.task.camera, self.renderer)
+        self._world = World(scene, self.task, visuals=self.renderer != "fast")
+        self._camera = make_camera(self._world, self.task.camera, self.renderer)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -214,9 +219,9 @@ class SkeNaEnv(gym.Env):
             episode, scene = self._train_episode(options.get("episode_index"))
         else:
             episode, scene, sketch = self._fresh_episode()
+        self._load_scene(scene)  # first, so a scene the renderer cannot draw fails before any other work
         if sketch is None:
             sketch = self._sketch_from_pipeline(scene, episode)
-        self._load_scene(scene)
         self._episode = episode
         t = self.task
         self._grid = scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
@@ -406,8 +411,13 @@ class SkeNaEnv(gym.Env):
         """``rgb_array``: the true layout top-down with the path walked so far."""
         if self.render_mode != "rgb_array" or self._world is None or self._episode is None:
             return None
+        return self.topdown()
+
+    def topdown(self, size: int = 512) -> np.ndarray:
+        """The true layout (furniture included) top-down, with the path walked so far and the markers."""
+        assert self._world is not None and self._episode is not None
         scene = self._world.scene
-        view = View.fit(scene.bounds(), 512)
+        view = View.fit(scene.bounds(), size)
         img = draw_layout(scene, view, furniture=True)
         cols, rows = view.px(*np.asarray(self._trajectory).T)
         pts = np.stack([cols, rows], axis=1).round().astype(np.int32)

@@ -7,25 +7,46 @@ import pytest
 from skena_bench.cli import main
 
 
-def test_rollout_writes_metrics_json(tmp_path, capsys):
+def test_eval_prints_metrics_and_writes_json(tmp_path, capsys):
     out = tmp_path / "demo.json"
-    assert main(["rollout", "--episodes", "2", "--resolution", "32", "--out", str(out), "--quiet"]) == 0
+    args = ["eval", "--agent", "oracle", "--split", "val_unseen_high", "--episodes", "2", "--resolution", "32",
+            "--out", str(out), "--quiet"]  # fmt: skip
+    assert main(args) == 0
     text = capsys.readouterr().out
-    assert "SR" in text and "SPL" in text and "DTG" in text
+    assert "SR" in text and "SPL" in text and "DTG" in text and "(privileged)" in text
     data = json.loads(out.read_text())
     assert data["aggregates"]["episodes"] == 2 and len(data["episodes"]) == 2
     assert data["aggregates"]["success"]["mean"] == 100.0
-    assert data["task"]["forward_step"] == 0.25 and data["task_version"] == "1"
+    assert data["task"]["config"]["forward_step"] == 0.25 and data["task"]["version"] == "1"
+    assert data["dataset"]["version"] == "sor-procedural-v1" and data["split"] == "val_unseen_high"
 
 
 def test_bench_prints_the_table(capsys):
-    assert main(["bench", "--resolutions", "32", "--steps", "10"]) == 0
+    assert (
+        main(["bench", "--resolutions", "32", "--steps", "10", "--worker-episodes", "2", "--agreement-scenes", "1"])
+        == 0
+    )
     assert "env steps/s" in capsys.readouterr().out
 
 
-def test_bad_input_exits_2_with_a_message(capsys):
-    assert main(["rollout", "--episodes", "1", "--resolution", "8"]) == 2
+def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
+    args = [
+        "eval",
+        "--agent",
+        "random",
+        "--split",
+        "val_seen_low",
+        "--episodes",
+        "1",
+        "--out",
+        str(tmp_path / "x.json"),
+    ]
+    assert main([*args, "--resolution", "8"]) == 2
     assert "32..640" in capsys.readouterr().err
+    assert main(["eval", "--agent", "randon", "--split", "val_seen_low"]) == 2
+    assert "Did you mean 'random'" in capsys.readouterr().err
+    assert main(["eval", "--agent", "random", "--split", "val_unseen"]) == 2
+    assert "unknown split 'val_unseen'" in capsys.readouterr().err
 
 
 def test_dataset_commands_on_a_tiny_build(tmp_path, capsys):

@@ -59,3 +59,15 @@ def test_cache_marches_each_goal_once(empty_room):
     cache.field(grid, (4.0, 3.0))
     cache.field(grid, (5.0, 3.0))
     assert cache.field(grid, (3.0, 3.0)) is not a  # evicted, marched again
+
+
+def test_pockets_the_grid_cuts_off_still_read_finite():
+    """A 0.40 m gap: the 0.36 m body squeezes through in PyBullet, the conservative grid closes it."""
+    from skena_bench.scenes.types import Box, Scene
+    from tests.conftest import HEIGHT, box_room, outer_walls
+
+    walls = outer_walls(0, 0, 8, 4) + [Box(3.95, 0, 0, 4.05, 1.8, HEIGHT), Box(3.95, 2.2, 0, 4.05, 4, HEIGHT)]
+    scene = Scene(name="gap", walls=tuple(walls), rooms=(box_room(0, 0, 4, 4), box_room(4, 0, 8, 4, 1)))
+    field = GeodesicField(scene.navigability(), (2.0, 2.0))
+    far = field.distance(6.0, 2.0)
+    assert far == pytest.approx(4.0, abs=0.1)  # the straight hop through the gap

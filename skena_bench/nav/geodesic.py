@@ -39,7 +39,12 @@ class GeodesicField:
         inner = euclid <= seed_radius
         field[inner & grid.navigable] = euclid[inner & grid.navigable]
         self.field = field
-        _, (self._near_row, self._near_col) = ndimage.distance_transform_edt(~grid.navigable, return_indices=True)
+        # The fallback for off-grid points is the nearest cell that reaches the goal: the conservative
+        # grid can cut off pockets the real body squeezes into, and those must not read as infinitely far.
+        reachable = np.isfinite(field)
+        if not reachable.any():
+            raise ValueError(f"goal {self.goal} reaches no navigable cell")
+        _, (self._near_row, self._near_col) = ndimage.distance_transform_edt(~reachable, return_indices=True)
 
     def distance(self, x: float, y: float) -> float:
         """Geodesic distance from (x, y) to the goal.

@@ -43,7 +43,7 @@ class Camera:
         elif renderer == "tiny":
             self._renderer_flag = pybullet.ER_TINY_RENDERER
         else:
-            raise ValueError(f"unknown renderer {renderer!r}; choose 'tiny' (CPU) or 'egl' (GPU)")
+            raise ValueError(f"Camera renders with PyBullet ('tiny' or 'egl'), not {renderer!r}; see make_camera")
         self._projection = client.computeProjectionMatrixFOV(
             fov=config.vfov_degrees,
             aspect=config.width / config.image_height,
@@ -102,3 +102,14 @@ def _enable_egl(client) -> int:
             "none was found on this machine. Use renderer='tiny' (CPU)."
         )
     return pybullet.ER_BULLET_HARDWARE_OPENGL
+
+
+def make_camera(world, config: CameraConfig, renderer: str):
+    """The camera for a renderer name: PyBullet's (``tiny``, ``egl``) or the column ray caster (``fast``)."""
+    if renderer == "fast":
+        from skena_bench.sim.fast_render import FastDepthCamera
+
+        return FastDepthCamera(world.scene, config)
+    if renderer in ("tiny", "egl"):
+        return Camera(world.client, config, renderer)  # type: ignore[arg-type]
+    raise ValueError(f"unknown renderer {renderer!r}; choose 'tiny' (CPU, reference), 'fast' (CPU) or 'egl' (GPU)")

@@ -24,14 +24,20 @@ _FLOOR_THICKNESS = 0.02
 class World:
     """A scene loaded into its own PyBullet client, with the agent's body in it."""
 
-    def __init__(self, scene: Scene, task: TaskConfig | None = None):
+    def __init__(self, scene: Scene, task: TaskConfig | None = None, visuals: bool = True):
         self.scene = scene
         self.task = task or TaskConfig()
         self.client = connect_direct()
         self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
         self._static_body = self._build_colliders()
-        self._build_visuals()
+        if visuals:  # only PyBullet's own cameras need them; the fast renderer reads the Scene
+            self._build_visuals()
         self.agent_body = self._build_agent()
+        grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
+        # Cells whose every point is farther than the body radius from all geometry: a move that stays
+        # inside them cannot collide, so PyBullet is asked only about moves that come near something.
+        self._surely_free = grid.clearance >= self.task.agent_radius + grid.cell * math.sqrt(2) / 2
+        self._grid = grid
 
     # -- building ------------------------------------------------------
     def _build_colliders(self) -> int:
@@ -136,7 +142,13 @@ class World:
     def path_collides(self, x0: float, y0: float, x1: float, y1: float, substep: float = 0.05) -> bool:
         """Whether a straight move from (x0, y0) to (x1, y1) touches geometry anywhere along it."""
         n = max(1, math.ceil(math.hypot(x1 - x0, y1 - y0) / substep))
-        return any(self.collides(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n) for k in range(1, n + 1))
+        points = [(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n) for k in range(1, n + 1)]
+        g, free = self._grid, self._surely_free
+        for x, y in points:
+            row, col = g.to_cell(x, y)
+            if not (g.in_bounds(row, col) and free[row, col]) and self.collides(x, y):
+                return True
+        return False
 
     def close(self) -> None:
         """Disconnect the PyBullet client."""

@@ -1,0 +1,169 @@
+"""The agent protocol and the registry that finds agents by name.
+
+An agent is any object with ``reset(start)`` and ``act(observation) -> int``.
+Agents are found by name among the entry points of the group ``skena_bench.agents``
+(skena-bench's own baselines register there exactly as a user's package would), or
+given as ``package.module:Class`` or ``path/to/file.py:Class``. Nothing is imported
+until an agent is looked up.
+"""
+
+from __future__ import annotations
+
+import difflib
+import hashlib
+import importlib
+import importlib.util
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+from skena_bench.config import TaskConfig
+from skena_bench.dataset.episode import Episode
+
+ENTRY_POINT_GROUP = "skena_bench.agents"
+
+
+@dataclass(frozen=True)
+class PrivilegedAccess:
+    """Ground truth beyond odometry, handed only to agents that declare ``privileged = True``."""
+
+    scene: Any
+    """The ``Scene`` (true geometry and rooms)."""
+    geodesic: Any
+    """The ``GeodesicField`` toward the goal."""
+    true_pose: Callable[[], tuple[float, float, float]]
+    """Current (x, y, yaw) in the world frame."""
+
+
+@dataclass(frozen=True)
+class EpisodeStart:
+    """What an agent learns when an episode starts."""
+
+    episode: Episode
+    """The episode (ids, start and goal; a fair agent reads only ids from it)."""
+    seed: int
+    """Seed for the agent's own generator in this episode (independent of worker assignment)."""
+    task: TaskConfig
+    """The task's parameters (step, turn, limits, sensors)."""
+    privileged: PrivilegedAccess | None = None
+    """Ground truth, for agents that declared ``privileged = True``; None otherwise."""
+
+
+@runtime_checkable
+class Agent(Protocol):
+    """What the runner calls. ``name``, ``version``, ``privileged`` and ``checkpoint`` are optional attributes."""
+
+    def reset(self, start: EpisodeStart) -> None:
+        """Called once at the start of every episode."""
+
+    def act(self, observation: dict[str, Any]) -> int:
+        """The next action: 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT."""
+
+
+@dataclass(frozen=True)
+class AgentInfo:
+    """How an agent describes itself in a results file."""
+
+    name: str
+    spec: str
+    version: str
+    privileged: bool
+    checkpoint: str | None
+    checkpoint_sha256: str | None
+
+
+class AgentNotFound(ValueError):
+    """No agent matches the name or path."""
+
+
+def _entry_points() -> dict[str, list[Any]]:
+    found: dict[str, list[Any]] = {}
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        found.setdefault(ep.name, []).append(ep)
+    return found
+
+
+def registered_agents() -> dict[str, str]:
+    """Registered agent names and their ``module:Class`` targets (nothing imported); duplicates are an error."""
+    out = {}
+    for name, eps in sorted(_entry_points().items()):
+        if len({ep.value for ep in eps}) > 1:
+            where = "; ".join(f"{ep.value} (from {ep.dist.name if ep.dist else '?'})" for ep in eps)
+            raise ValueError(f"agent name {name!r} is registered more than once: {where}. Rename one of them.")
+        out[name] = eps[0].value
+    return out
+
+
+def _load_target(target: str) -> type:
+    module_name, _, attr = target.partition(":")
+    if not attr:
+        raise AgentNotFound(f"{target!r} is not of the form package.module:Class")
+    module = importlib.import_module(module_name)
+    try:
+        return getattr(module, attr)
+    except AttributeError as exc:
+        raise AgentNotFound(f"module {module_name!r} has no {attr!r}") from exc
+
+
+def _load_file(spec: str) -> type:
+    path_text, _, attr = spec.rpartition(":")
+    path = Path(path_text)
+    if not path.is_file():
+        raise AgentNotFound(f"no such agent file {path}")
+    module_name = f"skena_user_agent_{hashlib.sha256(str(path.resolve()).encode()).hexdigest()[:12]}"
+    module_spec = importlib.util.spec_from_file_location(module_name, path)
+    assert module_spec is not None and module_spec.loader is not None
+    module = importlib.util.module_from_spec(module_spec)
+    sys.modules[module_name] = module
+    module_spec.loader.exec_module(module)
+    if not hasattr(module, attr):
+        raise AgentNotFound(f"{path} defines no {attr!r}")
+    return getattr(module, attr)
+
+
+def load_agent_class(spec: str) -> type:
+    """The agent class for a registered name, ``package.module:Class`` or ``path/to/file.py:Class``."""
+    if ":" in spec:
+        path_part = spec.rpartition(":")[0]
+        return _load_file(spec) if path_part.endswith(".py") else _load_target(spec)
+    agents = registered_agents()
+    if spec not in agents:
+        close = difflib.get_close_matches(spec, agents, n=3)
+        hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+        raise AgentNotFound(
+            f"unknown agent {spec!r}.{hint} Registered agents: {', '.join(agents) or 'none'}. "
+            "You can also pass package.module:Class or path/to/file.py:Class."
+        )
+    return _load_target(agents[spec])
+
+
+def sha256_of(path: str | Path) -> str:
+    """Hex sha256 of a file."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentInfo]:
+    """An agent instance for ``spec`` (given ``checkpoint=`` when one is passed) and its description."""
+    cls = load_agent_class(spec)
+    if checkpoint is not None and not Path(checkpoint).is_file():
+        raise FileNotFoundError(f"checkpoint {checkpoint} does not exist")
+    agent = cls(checkpoint=checkpoint) if checkpoint is not None else cls()
+    if not isinstance(agent, Agent):
+        raise TypeError(f"{spec} is not an agent: it needs reset(start) and act(observation) methods")
+    ckpt = checkpoint or getattr(agent, "checkpoint", None)
+    info = AgentInfo(
+        name=str(getattr(agent, "name", spec.rpartition(":")[2] or spec)),
+        spec=spec,
+        version=str(getattr(agent, "version", "unversioned")),
+        privileged=bool(getattr(agent, "privileged", False)),
+        checkpoint=str(ckpt) if ckpt else None,
+        checkpoint_sha256=sha256_of(ckpt) if ckpt and Path(ckpt).is_file() else None,
+    )
+    return agent, info

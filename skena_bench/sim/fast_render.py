@@ -1,0 +1,132 @@
+"""An exact column ray caster for scenes made of vertical boxes (procedural walls and furniture).
+
+Every image column is a vertical plane through the camera. A 2D ray in that plane
+meets the boxes' footprints at known distances (slab test); each pixel of the
+column then hits the first box face it reaches, side or top, or else the floor or
+the ceiling. With the same pinhole intrinsics and the same clipping as the
+PyBullet camera, depth agrees with the TinyRenderer (see the validation benchmark)
+at a small fraction of its cost.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from skena_bench.config import CameraConfig
+from skena_bench.scenes.types import Scene
+
+
+@njit(cache=True)
+def _raycast(boxes, cx, cy, cos_y, sin_y, a_cols, s_rows, cam_h, ceil_h, near, far, out):  # pragma: no cover - compiled
+    n_boxes = boxes.shape[0]
+    t_in = np.empty(n_boxes)
+    t_out = np.empty(n_boxes)
+    z_lo = np.empty(n_boxes)
+    z_hi = np.empty(n_boxes)
+    for u in range(a_cols.shape[0]):
+        # Ray direction with unit forward component, so the ray parameter is the z-depth.
+        dx = cos_y + a_cols[u] * sin_y
+        dy = sin_y - a_cols[u] * cos_y
+        n = 0
+        for k in range(n_boxes):
+            if dx != 0.0:
+                tx0 = (boxes[k, 0] - cx) / dx
+                tx1 = (boxes[k, 2] - cx) / dx
+                if tx0 > tx1:
+                    tx0, tx1 = tx1, tx0
+            elif boxes[k, 0] <= cx <= boxes[k, 2]:
+                tx0, tx1 = -np.inf, np.inf
+            else:
+                continue
+            if dy != 0.0:
+                ty0 = (boxes[k, 1] - cy) / dy
+                ty1 = (boxes[k, 3] - cy) / dy
+                if ty0 > ty1:
+                    ty0, ty1 = ty1, ty0
+            elif boxes[k, 1] <= cy <= boxes[k, 3]:
+                ty0, ty1 = -np.inf, np.inf
+            else:
+                continue
+            enter = max(tx0, ty0)
+            leave = min(tx1, ty1)
+            if leave <= enter or leave <= 0.0:
+                continue
+            # Insertion by entry distance keeps the hits sorted front to back.
+            j = n
+            enter = max(enter, 0.0)
+            while j > 0 and t_in[j - 1] > enter:
+                t_in[j] = t_in[j - 1]
+                t_out[j] = t_out[j - 1]
+                z_lo[j] = z_lo[j - 1]
+                z_hi[j] = z_hi[j - 1]
+                j -= 1
+            t_in[j] = enter
+            t_out[j] = leave
+            z_lo[j] = boxes[k, 4]
+            z_hi[j] = boxes[k, 5]
+            n += 1
+        for v in range(s_rows.shape[0]):
+            s = s_rows[v]
+            if s < 0.0:
+                best = -cam_h / s  # floor
+            elif s > 0.0:
+                best = (ceil_h - cam_h) / s  # ceiling
+            else:
+                best = np.inf
+            for j in range(n):
+                enter = t_in[j]
+                if enter >= best:
+                    break
+                h = cam_h + s * enter
+                if z_lo[j] <= h <= z_hi[j]:
+                    best = enter  # the box's side
+                elif s < 0.0 and h > z_hi[j]:
+                    top = (z_hi[j] - cam_h) / s
+                    if top <= t_out[j] and top < best:
+                        best = top  # the box's top, seen from above
+                elif s > 0.0 and h < z_lo[j]:
+                    bottom = (z_lo[j] - cam_h) / s
+                    if bottom <= t_out[j] and bottom < best:
+                        best = bottom
+            out[v, u] = min(max(best, near), far)
+
+
+class FastDepthCamera:
+    """Depth by column ray casting; the same interface as ``Camera`` for depth (no RGB)."""
+
+    renderer = "fast"
+
+    def __init__(self, scene: Scene, config: CameraConfig):
+        if not scene.is_extruded:
+            raise ValueError(
+                f"renderer='fast' draws only scenes built from vertical boxes; scene {scene.name!r} has "
+                f"{len(scene.meshes)} triangle mesh(es). Use renderer='tiny' for imported meshes."
+            )
+        self.config = config
+        boxes = [(b.x0, b.y0, b.x1, b.y1, b.z0, b.z1) for b in (*scene.walls, *scene.obstacles)]
+        self._boxes = np.ascontiguousarray(np.array(boxes, dtype=np.float64).reshape(-1, 6))
+        self._ceiling = float(scene.ceiling_height)
+        f = config.focal_length_px
+        # PyBullet's renderers sample pixel (row v, column u) at image-plane offsets (u - W/2, H/2 - 1 - v)
+        # focal lengths, not at pixel centres; matching that makes both cameras agree pixel for pixel.
+        self._a_cols = (np.arange(config.width) - config.width / 2) / f
+        self._s_rows = (config.image_height / 2 - 1 - np.arange(config.image_height)) / f
+
+    def render_raw(self, x: float, y: float, yaw: float) -> np.ndarray:
+        """z-depth in metres, already clipped to the task's range, float32 (H, W, 1): what a benchmark times."""
+        cam = self.config
+        out = np.empty((cam.image_height, cam.width, 1), dtype=np.float32)
+        _raycast(self._boxes, float(x), float(y), math.cos(yaw), math.sin(yaw), self._a_cols, self._s_rows,
+                 cam.height, self._ceiling, cam.min_depth, cam.max_depth, out[..., 0])  # fmt: skip
+        return out
+
+    def render(self, x: float, y: float, yaw: float, rgb: bool = False):
+        """Depth in metres clipped per the task, as a ``Frame``."""
+        from skena_bench.sim.camera import Frame
+
+        if rgb:
+            raise ValueError("renderer='fast' renders depth only; use renderer='tiny' for RGB")
+        return Frame(depth=self.render_raw(x, y, yaw), rgb=None)

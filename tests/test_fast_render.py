@@ -1,0 +1,73 @@
+"""The fast column ray caster against PyBullet's TinyRenderer, its refusals, and vector envs."""
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from skena_bench.bench import renderer_agreement
+from skena_bench.env import SkeNaEnv
+from skena_bench.nav import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from skena_bench.vector import make_vec_env
+from tests.test_scenes import cube_mesh_scene
+from tests.test_world import centre_depth, env_at
+
+
+def test_agrees_with_the_reference_renderer():
+    a = renderer_agreement(scenes=3, poses=6, resolution=64)
+    assert a["pixels_within_3cm_mean"] >= 0.98
+    assert a["median_abs_diff_m"] < 0.01
+
+
+def test_same_observations_along_a_trajectory():
+    tiny, fast = SkeNaEnv(resolution=48), SkeNaEnv(resolution=48, renderer="fast")
+    o1, _ = tiny.reset(seed=5)
+    o2, _ = fast.reset(seed=5)
+    rng = np.random.default_rng(0)
+    for _ in range(40):
+        assert (np.abs(o1["depth"] - o2["depth"]) <= 0.03).mean() >= 0.98
+        a = int(rng.choice([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
+        o1, *_ = tiny.step(a)
+        o2, *_ = fast.step(a)
+    assert tiny.position == fast.position  # the same PyBullet collision world decides the motion
+
+
+def test_forward_toward_wall_with_the_fast_renderer(empty_room):
+    env, obs, _ = env_at(empty_room, (5.0, 3.0), 0.0, (1.0, 3.0), renderer="fast")
+    assert centre_depth(obs) == pytest.approx(3.0, abs=0.02)
+    obs, *_ = env.step(MOVE_FORWARD)
+    assert centre_depth(obs) == pytest.approx(2.75, abs=0.02)
+
+
+def test_passes_the_gymnasium_checker():
+    check_env(gym.make("skena/SkeNa-v1", renderer="fast").unwrapped, skip_render_check=True)
+
+
+def test_refuses_what_it_cannot_render_exactly():
+    with pytest.raises(ValueError, match="depth only"):
+        SkeNaEnv(renderer="fast", rgb=True)
+    env = SkeNaEnv(renderer="fast")
+    scene = cube_mesh_scene()
+    from tests.conftest import make_episode
+
+    with pytest.raises(ValueError, match="triangle mesh.*renderer='tiny'"):
+        env.reset(options={"episode": make_episode(scene, (3.2, 1.0), 0.0, (0.5, 0.5)), "scene": scene})
+    with pytest.raises(ValueError, match="unknown renderer"):
+        SkeNaEnv(renderer="vulkan")
+
+
+@pytest.mark.parametrize("backend", ["sync", "async", "sb3"])
+def test_vector_envs(backend):
+    vec = make_vec_env(2, backend, resolution=32, renderer="fast")
+    if backend == "sb3":
+        vec.seed(0)
+        obs = vec.reset()
+        obs, rewards, dones, infos = vec.step(np.array([1, 2]))
+        assert obs["depth"].shape == (2, 32, 32, 1) and len(infos) == 2
+    else:
+        obs, infos = vec.reset(seed=0)
+        assert obs["depth"].shape == (2, 32, 32, 1) and obs["sketch"].shape == (2, 256, 256, 3)
+        assert not np.array_equal(obs["sketch"][0], obs["sketch"][1])  # env i seeded with seed + i
+        obs, rewards, terminated, truncated, infos = vec.step(np.array([1, 2]))
+        assert rewards.shape == (2,)
+    vec.close()
