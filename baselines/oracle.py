@@ -20,7 +20,7 @@ class OracleAgent:
             raise RuntimeError("the oracle needs privileged access; the runner grants it to privileged agents")
         self._access = start.privileged
         grid = self._access.scene.navigability(start.task.agent_radius, start.task.grid_cell, start.task.agent_height)
-        self._expert = ShortestPathExpert(grid, start.task)
+        self._expert = ShortestPathExpert(grid, start.task, can_move=self._access.can_move)
 
     def act(self, observation: dict[str, Any]) -> int:
         x, y, yaw = self._access.true_pose()

@@ -36,6 +36,8 @@ class PrivilegedAccess:
     """The ``GeodesicField`` toward the goal."""
     true_pose: Callable[[], tuple[float, float, float]]
     """Current (x, y, yaw) in the world frame."""
+    can_move: Callable[[float, float, float, float], bool]
+    """``can_move(x0, y0, x1, y1)``: whether the body can move straight from one point to the other."""
 
 
 @dataclass(frozen=True)

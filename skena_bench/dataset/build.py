@@ -28,6 +28,7 @@ from skena_bench.nav.expert import ShortestPathExpert
 from skena_bench.nav.geodesic import GeodesicField
 from skena_bench.scenes.procedural import GENERATOR_VERSION, generate_apartment
 from skena_bench.scenes.types import Scene
+from skena_bench.sim.world import World
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, SketchConfig, SketchQualityError, draw_sketch, stages
 from skena_bench.sketch.styles import SketchStyle
 
@@ -89,11 +90,23 @@ def _scene(seed: int) -> Scene:
     return _SCENE_CACHE[seed]
 
 
-def expert_solves(scene: Scene, episode: Episode, task: TaskConfig) -> bool:
-    """Whether the shortest-path expert's plan reaches the goal from the start within the step limit."""
+def expert_solves(scene: Scene, episode: Episode, task: TaskConfig, world: World | None = None) -> bool:
+    """Whether the shortest-path expert's plan reaches the goal from the start within the step limit.
+
+    The plan's moves are checked in the PyBullet world, exactly as the env will check them.
+    """
     grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
     field_ = GeodesicField(grid, episode.goal_position)
-    plan = ShortestPathExpert(grid, task).plan(field_, *episode.start_position, episode.start_heading)
+    own = world is None
+    world = world or World(scene, task, visuals=False)
+    try:
+        can_move = lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1)  # noqa: E731
+        plan = ShortestPathExpert(grid, task, can_move=can_move).plan(
+            field_, *episode.start_position, episode.start_heading
+        )
+    finally:
+        if own:
+            world.close()
     return 0 < len(plan) < task.max_steps
 
 

@@ -125,7 +125,13 @@ def play_episode(env: SkeNaEnv, agent, agent_name: str, privileged: bool, index:
     assert episode is not None
     access = None
     if privileged:
-        access = PrivilegedAccess(scene=env.scene, geodesic=env.geodesic, true_pose=lambda: (*env.position, env.yaw))
+        world = env.world
+        access = PrivilegedAccess(
+            scene=env.scene,
+            geodesic=env.geodesic,
+            true_pose=lambda: (*env.position, env.yaw),
+            can_move=lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1),
+        )
     error = None
     info: dict[str, Any] = {}
     frames = [obs["depth"]] if recorder is not None else None

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import heapq
 import math
+from collections.abc import Callable
 
 from skena_bench.config import TaskConfig
 from skena_bench.nav.geodesic import GeodesicField
@@ -12,10 +13,10 @@ from skena_bench.scenes.grid import NavGrid
 STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 
 
-def segment_navigable(grid: NavGrid, x0: float, y0: float, x1: float, y1: float) -> bool:
-    """Whether every point of the segment, sampled at half-cell spacing, is navigable."""
+def segment_surely_free(grid: NavGrid, x0: float, y0: float, x1: float, y1: float) -> bool:
+    """Whether the body can certainly move along the segment: every half-cell sample is in a surely-free cell."""
     n = max(1, math.ceil(math.hypot(x1 - x0, y1 - y0) / (grid.cell / 2)))
-    return all(grid.is_navigable(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n) for k in range(1, n + 1))
+    return all(grid.is_surely_free(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n) for k in range(1, n + 1))
 
 
 class ShortestPathExpert:
@@ -24,8 +25,11 @@ class ShortestPathExpert:
     It runs weighted A* over agent states (position, heading) using exactly the discrete
     actions the agent has, with the geodesic field as the heuristic, so it never
     gets caught at doorway corners the way a one-step greedy follower does. Forward
-    moves stay on the conservatively eroded navigability grid, so they never
-    collide. The plan is reused while the agent follows it and redone otherwise.
+    moves are checked with ``can_move`` when one is given (the oracle passes the
+    PyBullet world's own sweep test, so it plans in exactly the free space the
+    env uses); otherwise they must stay in surely-free grid cells (every point of
+    the cell clear of geometry by the body radius). Either way they never collide.
+    The plan is reused while the agent follows it and redone otherwise.
     """
 
     QUANTUM = 0.02
@@ -41,12 +45,14 @@ class ShortestPathExpert:
         stop_distance: float | None = None,
         max_expansions: int = 60_000,
         heuristic_weight: float = 1.5,
+        can_move: Callable[[float, float, float, float], bool] | None = None,
     ):
         self.grid = grid
         self.task = task or TaskConfig()
         self.stop_distance = 0.9 * self.task.success_distance if stop_distance is None else stop_distance
         self.max_expansions = max_expansions
         self.heuristic_weight = heuristic_weight
+        self.can_move = can_move or (lambda x0, y0, x1, y1: segment_surely_free(grid, x0, y0, x1, y1))
         self._plan: list[tuple[int, tuple[float, float, float]]] = []
 
     def act(self, field: GeodesicField, x: float, y: float, yaw: float) -> int:
@@ -102,7 +108,7 @@ class ShortestPathExpert:
                 return self._unwind(parents, key, yaw, n)
             moves = [(TURN_LEFT, px, py, (k + 1) % n, turn_cost), (TURN_RIGHT, px, py, (k - 1) % n, turn_cost)]
             nx, ny = px + step * dirs[k][0], py + step * dirs[k][1]
-            if segment_navigable(self.grid, px, py, nx, ny):
+            if self.can_move(px, py, nx, ny):
                 moves.append((MOVE_FORWARD, nx, ny, k, step))
             for action, sx, sy, sk, cost in moves:
                 skey = (round(sx / q), round(sy / q), sk)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -36,6 +37,19 @@ class NavGrid:
     """float32 (H, W): a lower bound on the distance from the cell centre to geometry, metres."""
     room_ids: np.ndarray
     """int16 (H, W): id of the room containing the cell centre, -1 for none."""
+
+    @cached_property
+    def surely_free(self) -> np.ndarray:
+        """bool (H, W): every point of the cell (not just its centre) is farther than ``radius`` from geometry.
+
+        A body centred anywhere in such a cell cannot collide; ``navigable`` only promises that for centres.
+        """
+        return self.clearance >= self.radius + self.cell * math.sqrt(2) / 2
+
+    def is_surely_free(self, x: float, y: float) -> bool:
+        """Whether an agent centred at (x, y) is certainly clear of all geometry."""
+        row, col = self.to_cell(x, y)
+        return self.in_bounds(row, col) and bool(self.surely_free[row, col])
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -33,11 +33,9 @@ class World:
         if visuals:  # only PyBullet's own cameras need them; the fast renderer reads the Scene
             self._build_visuals()
         self.agent_body = self._build_agent()
-        grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
-        # Cells whose every point is farther than the body radius from all geometry: a move that stays
-        # inside them cannot collide, so PyBullet is asked only about moves that come near something.
-        self._surely_free = grid.clearance >= self.task.agent_radius + grid.cell * math.sqrt(2) / 2
-        self._grid = grid
+        # A move that stays inside surely-free cells cannot collide, so PyBullet is asked only about
+        # moves that come near something.
+        self._grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
 
     # -- building ------------------------------------------------------
     def _build_colliders(self) -> int:
@@ -143,12 +141,7 @@ class World:
         """Whether a straight move from (x0, y0) to (x1, y1) touches geometry anywhere along it."""
         n = max(1, math.ceil(math.hypot(x1 - x0, y1 - y0) / substep))
         points = [(x0 + (x1 - x0) * k / n, y0 + (y1 - y0) * k / n) for k in range(1, n + 1)]
-        g, free = self._grid, self._surely_free
-        for x, y in points:
-            row, col = g.to_cell(x, y)
-            if not (g.in_bounds(row, col) and free[row, col]) and self.collides(x, y):
-                return True
-        return False
+        return any(not self._grid.is_surely_free(x, y) and self.collides(x, y) for x, y in points)
 
     def close(self) -> None:
         """Disconnect the PyBullet client."""
