@@ -105,9 +105,16 @@ def renderer_agreement(scenes: int = 20, poses: int = 25, seed: int = 0, resolut
 
 
 def bench_workers(episodes: int, workers: tuple[int, ...], renderer: str) -> list[dict[str, Any]]:
-    """Episodes per minute of the runner with the random agent on val_seen_low, per worker count (startup included)."""
+    """Episodes per minute of the runner with the random agent on val_seen_low, per worker count.
+
+    Worker start-up is included; the on-disk scene cache is warmed first.
+    """
+    from skena_bench.dataset.store import Dataset
     from skena_bench.eval.runner import EvalConfig, run_eval
 
+    dataset = Dataset()
+    for episode in dataset.split("val_seen_low").episodes[:episodes]:
+        dataset.scene(episode.scene_id)  # fill the scene cache first, so every worker count finds it warm
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in workers:
@@ -120,11 +127,15 @@ def bench_workers(episodes: int, workers: tuple[int, ...], renderer: str) -> lis
     return rows
 
 
+# VmHWM (this address space's peak), not ru_maxrss, which Linux carries over from the parent across exec.
 _MEMORY_PROBE = """
-import json, resource, sys
+import json, sys
 from skena_bench.env import SkeNaEnv
 def rss():
-    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    for line in open("/proc/self/status"):
+        if line.startswith("VmHWM:"):
+            return int(line.split()[1]) / 1024
+    raise RuntimeError("no VmHWM in /proc/self/status")
 before = rss()
 envs = []
 for k in range(2):
@@ -151,7 +162,7 @@ def run_benchmark(
     steps: int = 300,
     seed: int = 0,
     renderers: tuple[str, ...] = ("tiny", "fast"),
-    worker_episodes: int = 120,
+    worker_episodes: int = 400,
     workers: tuple[int, ...] = (1, 2),
     agreement_scenes: int = 20,
 ) -> dict[str, Any]:

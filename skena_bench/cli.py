@@ -230,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--steps", type=int, default=300, help="steps timed per resolution")
     b.add_argument("--seed", type=int, default=0, help="seed of the benchmark episodes and actions")
     b.add_argument("--renderers", nargs="+", choices=RENDERERS, default=["tiny", "fast"], help="renderers to time")
-    b.add_argument("--worker-episodes", type=int, default=120, help="episodes per runner scaling run (0: skip)")
+    b.add_argument("--worker-episodes", type=int, default=400, help="episodes per runner scaling run (0: skip)")
     b.add_argument("--agreement-scenes", type=int, default=20, help="scenes for the fast-vs-tiny check (0: skip)")
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)

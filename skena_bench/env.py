@@ -320,11 +320,14 @@ class SkeNaEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        try:
-            a = int(action)
-            integral = not isinstance(action, (str, bytes)) and np.ndim(action) == 0 and float(action) == a
-        except (TypeError, ValueError):
-            a, integral = -1, False
+        if isinstance(action, (int, np.integer)) and not isinstance(action, bool):
+            a, integral = int(action), True
+        else:
+            try:
+                a = int(action)
+                integral = not isinstance(action, (str, bytes)) and np.ndim(action) == 0 and float(action) == a
+            except (TypeError, ValueError):
+                a, integral = -1, False
         if a not in ACTION_NAMES or not integral:
             raise ValueError(
                 f"invalid action {action!r}; SkeNa actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
@@ -333,8 +336,9 @@ class SkeNaEnv(gym.Env):
         moved, collided = 0.0, False
         noise = t.odometry_noise
         if a == MOVE_FORWARD:
-            nx = self._x + t.forward_step * math.cos(self.yaw)
-            ny = self._y + t.forward_step * math.sin(self.yaw)
+            yaw = self.yaw
+            nx = self._x + t.forward_step * math.cos(yaw)
+            ny = self._y + t.forward_step * math.sin(yaw)
             assert self._world is not None
             if self._world.path_collides(self._x, self._y, nx, ny):
                 collided = True
@@ -363,35 +367,37 @@ class SkeNaEnv(gym.Env):
         return self._observation(), float(reward), terminated, truncated, info
 
     def _integrate_odometry(self, forward: float, turn: float, noise: OdometryNoise) -> None:
-        """Dead-reckoned pose in the start frame (exact unless a noise model is set)."""
-        if noise.enabled:
-            if forward:
-                forward += float(self.np_random.normal(0.0, noise.forward_sigma))
-                turn += float(self.np_random.normal(0.0, noise.turn_sigma))
-            elif turn:
-                turn += float(self.np_random.normal(0.0, noise.turn_sigma))
+        """Dead-reckoned pose in the start frame, with the noise model's errors (only used when it is set)."""
+        if not noise.enabled:
+            return  # the observation then reports the exact pose
+        if forward:
+            forward += float(self.np_random.normal(0.0, noise.forward_sigma))
+            turn += float(self.np_random.normal(0.0, noise.turn_sigma))
+        elif turn:
+            turn += float(self.np_random.normal(0.0, noise.turn_sigma))
         x, y, yaw = self._odom
         self._odom = np.array([x + forward * math.cos(yaw), y + forward * math.sin(yaw), wrap_angle(yaw + turn)])
 
-    def true_relative_pose(self) -> np.ndarray:
+    def true_relative_pose(self) -> tuple[float, float, float]:
         """Noise-free pose relative to the start: (x forward, y left, yaw)."""
         assert self._episode is not None
         sx, sy = self._episode.start_position
         h0 = self._episode.start_heading
         dx, dy = self._x - sx, self._y - sy
-        return np.array(
-            [math.cos(h0) * dx + math.sin(h0) * dy, -math.sin(h0) * dx + math.cos(h0) * dy, wrap_angle(self.yaw - h0)]
-        )
+        c, s = math.cos(h0), math.sin(h0)
+        return c * dx + s * dy, -s * dx + c * dy, wrap_angle(self.yaw - h0)
 
     # -- observations ----------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
         assert self._camera is not None
         frame = self._camera.render(self._x, self._y, self.yaw, rgb=self.task.rgb)
-        pose = self._odom if self.task.odometry_noise.enabled else self.true_relative_pose()
-        pose = np.clip(pose, self.observation_space["pose"].low, self.observation_space["pose"].high)
+        x, y, yaw = self._odom if self.task.odometry_noise.enabled else self.true_relative_pose()
+        pose = np.array(
+            [min(max(x, -POSE_LIMIT), POSE_LIMIT), min(max(y, -POSE_LIMIT), POSE_LIMIT), yaw], dtype=np.float32
+        )
         # Fresh arrays every call: callers keep observations, so none may alias another.
         sketch = {k: v.copy() for k, v in self._sketch_obs.items()}
-        obs = {"depth": frame.depth, **sketch, "pose": pose.astype(np.float32)}
+        obs = {"depth": frame.depth, **sketch, "pose": pose}
         if self.task.rgb:
             obs["rgb"] = frame.rgb
         return obs

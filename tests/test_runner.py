@@ -290,3 +290,13 @@ def test_leaderboard_ranks_marks_and_dedupes(tmp_path, results_file):
     text = md.read_text()
     assert "oracle 1 †" in text and text.count("### task v1") == 2
     assert csv.read_text().splitlines()[0].startswith("task_version,dataset_version,dataset_hash,rank")
+
+
+def test_quotas_keep_scenes_together_and_balance():
+    from skena_bench.eval.runner import quotas_by_scene
+
+    scene_of = {i: f"s{i % 5}" for i in range(20)}
+    quotas = quotas_by_scene(list(range(20)), scene_of, 2)
+    assert sorted(i for q in quotas for i in q) == list(range(20))
+    assert all(len({scene_of[i] for i in q} & {scene_of[i] for i in other}) == 0 for q, other in [quotas])
+    assert abs(len(quotas[0]) - len(quotas[1])) <= 4

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -119,18 +120,24 @@ class Dataset:
         return [s for s in SPLITS if s in self.manifest["splits"]]
 
     def scene(self, scene_id: str) -> Scene:
-        """A scene of the dataset, regenerated from its seed and checked against the shipped hash."""
+        """A scene of the dataset, regenerated from its seed and checked against the shipped hash.
+
+        Regenerated scenes are kept in an on-disk cache (``$SKENA_BENCH_CACHE``, default
+        ``~/.cache/skena-bench``) so worker processes load them instead of generating each again;
+        a cached file is used only when its content hash matches the manifest.
+        """
         if scene_id not in self._scenes:
             entry = self.manifest["scenes"].get(scene_id)
             if entry is None:
                 raise DatasetError(f"scene {scene_id!r} is not part of {self.version}")
-            scene = generate_apartment(entry["seed"])
+            scene = _cached_scene(entry["content_hash"]) or generate_apartment(entry["seed"])
             if scene.content_hash() != entry["content_hash"]:
                 raise DatasetError(
                     f"scene {scene_id} regenerated with hash {scene.content_hash()[:12]}..., the dataset "
                     f"expects {entry['content_hash'][:12]}...: this skena-bench's scene generator differs from "
                     "the one that built the dataset"
                 )
+            _cache_scene(scene)
             self._scenes[scene_id] = scene
         return self._scenes[scene_id]
 
@@ -153,6 +160,34 @@ class Dataset:
         if dataset_hash(self.manifest) != self.hash:
             raise DatasetError(f"{self.root / MANIFEST}: dataset_hash does not match its file list")
         return checked
+
+
+def scene_cache_dir() -> Path:
+    """Where regenerated scenes are cached."""
+    return Path(os.environ.get("SKENA_BENCH_CACHE", Path.home() / ".cache" / "skena-bench")) / "scenes"
+
+
+def _cached_scene(content_hash: str) -> Scene | None:
+    path = scene_cache_dir() / f"{content_hash}.json.gz"
+    try:
+        scene = Scene.load(path)
+    except (OSError, ValueError, KeyError, EOFError):
+        return None
+    return scene if scene.content_hash() == content_hash else None
+
+
+def _cache_scene(scene: Scene) -> None:
+    directory = scene_cache_dir()
+    path = directory / f"{scene.content_hash()}.json.gz"
+    if path.exists():
+        return
+    tmp = directory / f".{scene.content_hash()}.{os.getpid()}.tmp.gz"  # per process, then an atomic rename
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+        scene.save(tmp)
+        os.replace(tmp, path)
+    except OSError:
+        pass  # a read-only home only costs regeneration time
 
 
 def dataset_hash(manifest: dict[str, Any]) -> str:

@@ -1,9 +1,11 @@
 """The benchmark runner: an agent on a split, per-episode records first, aggregates after.
 
-Episodes are dealt to worker processes up front (episode ``i`` goes to worker
-``i mod K``), so no worker races ahead on short episodes and the aggregates do not
-depend on K. Every finished episode is appended to a sidecar log as it ends; a run
-that is killed resumes from it (``resume=True``) without losing a finished episode.
+Episodes are dealt to worker processes up front, all of a scene's episodes to one
+worker (so each world is built once), so no worker races ahead on short episodes;
+an episode's agent seed depends only on its index, so the aggregates do not depend
+on the number of workers. Every finished episode is appended to a sidecar log as it
+ends; a run that is killed resumes from it (``resume=True``) without losing a
+finished episode.
 The results file is written once, atomically, at the end.
 """
 
@@ -196,15 +198,30 @@ def _worker(config: EvalConfig, indices: list[int], out: mp.Queue, stop) -> None
     out.put(("done", None))
 
 
-def _run_workers(config: EvalConfig, pending: list[int]) -> Iterator[dict[str, Any]]:
-    """Records from ``config.workers`` processes; quotas fixed up front (index i to worker i mod K)."""
-    if config.workers <= 1:
-        yield from _episodes(config, pending)
+def quotas_by_scene(pending: list[int], scene_of: dict[int, str], workers: int) -> list[list[int]]:
+    """Episode indices per worker, fixed before anything runs.
+
+    All episodes of a scene go to the same worker, one scene after another, so each
+    worker builds each of its worlds once; scenes are dealt, in order of first
+    appearance, to the worker with the fewest episodes so far.
+    """
+    by_scene: dict[str, list[int]] = {}
+    for i in pending:
+        by_scene.setdefault(scene_of[i], []).append(i)
+    quotas: list[list[int]] = [[] for _ in range(max(1, workers))]
+    for indices in by_scene.values():
+        min(quotas, key=len).extend(indices)
+    return quotas
+
+
+def _run_workers(config: EvalConfig, quotas: list[list[int]]) -> Iterator[dict[str, Any]]:
+    """Records from one process per quota (in this process when there is one quota)."""
+    if len(quotas) == 1:
+        yield from _episodes(config, quotas[0])
         return
     ctx = mp.get_context("spawn")
     out: mp.Queue = ctx.Queue()
     stop = ctx.Event()
-    quotas = [pending[w :: config.workers] for w in range(config.workers)]
     procs = [ctx.Process(target=_worker, args=(config, q, out, stop), daemon=True) for q in quotas if q]
     for p in procs:
         p.start()
@@ -342,7 +359,8 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[dict[str, Any],
     with open(side, "a") as f:
         if header is None:
             _append(f, {"header": config.identity(), "start_time": started})
-        for record in _run_workers(config, pending):
+        scene_of = {i: view.episodes[i].scene_id for i in pending}
+        for record in _run_workers(config, quotas_by_scene(pending, scene_of, config.workers)):
             _append(f, record)
             records.append(record)
             sr = 100 * sum(r["success"] for r in records) / len(records)
