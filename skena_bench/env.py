@@ -7,7 +7,7 @@ import math
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import cv2
 import gymnasium as gym
@@ -25,12 +25,14 @@ from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.camera import Camera, make_camera
-from skena_bench.sim.fast_render import FastDepthCamera
 from skena_bench.sim.world import World
 from skena_bench.sketch.pipeline import SketchConfig, SketchQualityError, draw_sketch
 from skena_bench.sketch.styles import SketchStyle
 from skena_bench.sketch.topdown import View, draw_episode_markers, draw_layout
 from skena_bench.sketch.user import load_user_sketch
+
+if TYPE_CHECKING:
+    from skena_bench.sim.fast_render import FastDepthCamera
 
 ACTION_NAMES = {STOP: "STOP", MOVE_FORWARD: "MOVE_FORWARD", TURN_LEFT: "TURN_LEFT", TURN_RIGHT: "TURN_RIGHT"}
 POSE_LIMIT = 1000.0

@@ -8,7 +8,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 PERCENT_METRICS = ("success", "spl", "soft_spl")
 """Metrics reported in percent, as in the paper."""
@@ -88,6 +87,8 @@ def mean_ci(values: Sequence[float], confidence: float = 0.95) -> dict[str, floa
     mean = float(x.mean())
     if x.size < 2:
         return {"mean": mean, "ci95": None}
+    from scipy import stats  # imported here: it is slow to import and only aggregation needs it
+
     sem = float(x.std(ddof=1) / math.sqrt(x.size))
     half = float(stats.t.ppf(0.5 + confidence / 2, x.size - 1) * sem)
     return {"mean": mean, "ci95": half}

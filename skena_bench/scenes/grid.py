@@ -8,7 +8,6 @@ from functools import cached_property
 
 import cv2
 import numpy as np
-import trimesh
 from scipy import ndimage
 
 from skena_bench.scenes.types import Scene
@@ -135,6 +134,8 @@ def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: f
         cv2.polylines(canvas, polys, True, 1, lineType=cv2.LINE_8, shift=4)
     # Vertical faces only paint outlines; slicing at a few heights fills solid interiors
     # (one fillPoly call per slice uses even-odd filling, so a wall's annulus stays hollow).
+    import trimesh  # heavy, and only scenes with meshes need it
+
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
     for height in np.linspace(z_low, z_high, 5)[1:-1]:
         section = tm.section(plane_origin=(0.0, 0.0, float(height)), plane_normal=(0.0, 0.0, 1.0))
