@@ -19,6 +19,18 @@ from skena_bench.config import CameraConfig
 from skena_bench.scenes.types import Scene
 
 
+@njit(cache=True, inline="always")
+def _slab(lo, hi, origin, direction):  # pragma: no cover - compiled
+    """Ray parameters (enter, leave) of the slab lo..hi along one axis; enter > leave when it is missed."""
+    if direction != 0.0:
+        t0 = (lo - origin) / direction
+        t1 = (hi - origin) / direction
+        return (t0, t1) if t0 <= t1 else (t1, t0)
+    if lo <= origin <= hi:
+        return -np.inf, np.inf
+    return np.inf, -np.inf
+
+
 @njit(cache=True)
 def _raycast(boxes, cx, cy, cos_y, sin_y, a_cols, s_rows, cam_h, ceil_h, near, far, out):  # pragma: no cover - compiled
     n_boxes = boxes.shape[0]
@@ -32,24 +44,8 @@ def _raycast(boxes, cx, cy, cos_y, sin_y, a_cols, s_rows, cam_h, ceil_h, near, f
         dy = sin_y - a_cols[u] * cos_y
         n = 0
         for k in range(n_boxes):
-            if dx != 0.0:
-                tx0 = (boxes[k, 0] - cx) / dx
-                tx1 = (boxes[k, 2] - cx) / dx
-                if tx0 > tx1:
-                    tx0, tx1 = tx1, tx0
-            elif boxes[k, 0] <= cx <= boxes[k, 2]:
-                tx0, tx1 = -np.inf, np.inf
-            else:
-                continue
-            if dy != 0.0:
-                ty0 = (boxes[k, 1] - cy) / dy
-                ty1 = (boxes[k, 3] - cy) / dy
-                if ty0 > ty1:
-                    ty0, ty1 = ty1, ty0
-            elif boxes[k, 1] <= cy <= boxes[k, 3]:
-                ty0, ty1 = -np.inf, np.inf
-            else:
-                continue
+            tx0, tx1 = _slab(boxes[k, 0], boxes[k, 2], cx, dx)
+            ty0, ty1 = _slab(boxes[k, 1], boxes[k, 3], cy, dy)
             enter = max(tx0, ty0)
             leave = min(tx1, ty1)
             if leave <= enter or leave <= 0.0:
