@@ -56,6 +56,11 @@ def _dataset_build(args: argparse.Namespace) -> int:
         args.out, config, materialise_train=args.train_episodes, workers=args.workers, overwrite=args.overwrite
     )
     print(f"wrote {manifest}")
+    from skena_bench.dataset.store import EMBEDDED_ROOT, sha256_file
+
+    if manifest.parent.resolve() == EMBEDDED_ROOT:
+        print(f"this is the embedded dataset: set EMBEDDED_MANIFEST_SHA256 in skena_bench/dataset/store.py to "
+              f"{sha256_file(manifest)} so `dataset verify` accepts it")  # fmt: skip
     return _print_splits(manifest.parent)
 
 
