@@ -104,25 +104,29 @@ def renderer_agreement(scenes: int = 20, poses: int = 25, seed: int = 0, resolut
     }
 
 
-def bench_workers(episodes: int, workers: tuple[int, ...], renderer: str) -> list[dict[str, Any]]:
+def bench_workers(episodes: int, workers: tuple[int, ...], renderer: str, repeats: int = 2) -> list[dict[str, Any]]:
     """Episodes per minute of the runner with the random agent on val_seen_low, per worker count.
 
-    Worker start-up is included; the on-disk scene cache is warmed first.
+    Worker start-up is included; the on-disk scene cache is warmed first; each count is
+    timed ``repeats`` times and the fastest run kept (the usual guard against a busy machine).
     """
     from skena_bench.dataset.store import Dataset
     from skena_bench.eval.runner import EvalConfig, run_eval
 
     dataset = Dataset()
     for episode in dataset.split("val_seen_low").episodes[:episodes]:
-        dataset.scene(episode.scene_id)  # fill the scene cache first, so every worker count finds it warm
+        dataset.scene(episode.scene_id)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for k in workers:
-            config = EvalConfig(agent="random", split="val_seen_low", episodes=episodes, workers=k,
-                                out=str(Path(tmp) / f"w{k}.json"), renderer=renderer)  # fmt: skip
-            t0 = time.perf_counter()
-            run_eval(config, progress=False)
-            wall = time.perf_counter() - t0
+            walls = []
+            for r in range(repeats):
+                config = EvalConfig(agent="random", split="val_seen_low", episodes=episodes, workers=k,
+                                    out=str(Path(tmp) / f"w{k}-{r}.json"), renderer=renderer)  # fmt: skip
+                t0 = time.perf_counter()
+                run_eval(config, progress=False)
+                walls.append(time.perf_counter() - t0)
+            wall = min(walls)
             rows.append({"workers": k, "episodes": episodes, "seconds": wall, "episodes_per_min": 60 * episodes / wall})
     return rows
 
