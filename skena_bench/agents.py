@@ -22,6 +22,7 @@ from typing import Any, Protocol, runtime_checkable
 
 from skena_bench.config import TaskConfig
 from skena_bench.dataset.episode import Episode
+from skena_bench.dataset.store import sha256_file
 
 ENTRY_POINT_GROUP = "skena_bench.agents"
 
@@ -142,15 +143,6 @@ def load_agent_class(spec: str) -> type:
     return _load_target(agents[spec])
 
 
-def sha256_of(path: str | Path) -> str:
-    """Hex sha256 of a file."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentInfo]:
     """An agent instance for ``spec`` (given ``checkpoint=`` when one is passed) and its description."""
     cls = load_agent_class(spec)
@@ -166,6 +158,6 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
         version=str(getattr(agent, "version", "unversioned")),
         privileged=bool(getattr(agent, "privileged", False)),
         checkpoint=str(ckpt) if ckpt else None,
-        checkpoint_sha256=sha256_of(ckpt) if ckpt and Path(ckpt).is_file() else None,
+        checkpoint_sha256=sha256_file(Path(ckpt)) if ckpt and Path(ckpt).is_file() else None,
     )
     return agent, info

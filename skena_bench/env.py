@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
@@ -22,7 +21,7 @@ from skena_bench.dataset.store import Dataset
 from skena_bench.metrics import EpisodeMeasure
 from skena_bench.nav.expert import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
-from skena_bench.scenes.procedural import generate_apartment
+from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.camera import Camera, make_camera
 from skena_bench.sim.world import World
@@ -52,26 +51,25 @@ class RewardConfig:
     """Reward added on a blocked move (use a negative value to penalise)."""
 
 
+def as_action(value: Any) -> int | None:
+    """``value`` as a SkeNa action (an integral scalar 0..3), or None when it is not one."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        a = int(value)
+    elif isinstance(value, (bool, str, bytes)) or np.ndim(value) != 0:
+        return None
+    else:
+        try:
+            a = int(value)
+            if float(value) != a:
+                return None
+        except (TypeError, ValueError, OverflowError):
+            return None
+    return a if a in ACTION_NAMES else None
+
+
 def wrap_angle(a: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
-
-
-class _SceneCache:
-    """Scenes by seed, generated on first use and kept in a small LRU."""
-
-    def __init__(self, max_scenes: int = 8):
-        self.max_scenes = max_scenes
-        self._scenes: OrderedDict[int, Scene] = OrderedDict()
-
-    def get(self, seed: int) -> Scene:
-        if seed in self._scenes:
-            self._scenes.move_to_end(seed)
-        else:
-            self._scenes[seed] = generate_apartment(seed)
-            while len(self._scenes) > self.max_scenes:
-                self._scenes.popitem(last=False)
-        return self._scenes[seed]
 
 
 class SkeNaEnv(gym.Env):
@@ -141,7 +139,6 @@ class SkeNaEnv(gym.Env):
             raise ValueError("scene_seeds is empty; give at least one procedural scene seed")
         self.constraints = constraints or EpisodeConstraints()
         self.reward_config = reward or RewardConfig()
-        self._scenes = _SceneCache()
         self._geodesics = GeodesicCache()
         self._world: World | None = None
         self._camera: Camera | FastDepthCamera | None = None
@@ -203,7 +200,7 @@ class SkeNaEnv(gym.Env):
         if "episode" in options:
             episode: Episode = options["episode"]
             scene = options.get("scene") or (
-                self._scenes.get(episode.scene_seed) if episode.scene_seed is not None else None
+                cached_apartment(episode.scene_seed) if episode.scene_seed is not None else None
             )
             if scene is None:
                 raise ValueError(f"episode {episode.episode_id} has no scene_seed; pass options={{'scene': Scene}}")
@@ -247,7 +244,7 @@ class SkeNaEnv(gym.Env):
         """A new episode in a random procedural scene that the sketch pipeline can draw."""
         for _ in range(20):
             scene_seed = self.scene_seeds[int(self.np_random.integers(len(self.scene_seeds)))]
-            scene = self._scenes.get(scene_seed)
+            scene = cached_apartment(scene_seed)
             grid = scene.navigability(self.task.agent_radius, self.task.grid_cell, self.task.agent_height)
             episode = sample_episode(
                 scene,
@@ -322,15 +319,8 @@ class SkeNaEnv(gym.Env):
     def step(self, action):
         if self._done:
             raise RuntimeError("step() called on a finished episode; call reset() first")
-        if isinstance(action, (int, np.integer)) and not isinstance(action, bool):
-            a, integral = int(action), True
-        else:
-            try:
-                a = int(action)
-                integral = not isinstance(action, (str, bytes)) and np.ndim(action) == 0 and float(action) == a
-            except (TypeError, ValueError):
-                a, integral = -1, False
-        if a not in ACTION_NAMES or not integral:
+        a = as_action(action)
+        if a is None:
             raise ValueError(
                 f"invalid action {action!r}; SkeNa actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
             )

@@ -26,7 +26,7 @@ from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, UNSEEN_SCENE_SEEDS, E
 from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION, MANIFEST, dataset_hash, sha256_file
 from skena_bench.nav.expert import ShortestPathExpert
 from skena_bench.nav.geodesic import GeodesicField
-from skena_bench.scenes.procedural import GENERATOR_VERSION, generate_apartment
+from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.world import World
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, SketchConfig, SketchQualityError, draw_sketch, stages
@@ -79,17 +79,6 @@ def _scenes_for(config: DatasetConfig, group: str) -> tuple[int, ...]:
     return config.unseen_scenes if group == "val_unseen" else config.seen_scenes
 
 
-_SCENE_CACHE: dict[int, Scene] = {}
-
-
-def _scene(seed: int) -> Scene:
-    if seed not in _SCENE_CACHE:
-        if len(_SCENE_CACHE) > 16:
-            _SCENE_CACHE.clear()
-        _SCENE_CACHE[seed] = generate_apartment(seed)
-    return _SCENE_CACHE[seed]
-
-
 def expert_solves(scene: Scene, episode: Episode, task: TaskConfig, world: World | None = None) -> bool:
     """Whether the shortest-path expert's plan reaches the goal from the start within the step limit.
 
@@ -115,7 +104,7 @@ def make_episode(
 ) -> tuple[Episode, dict[str, Any]]:
     """Episode ``index`` of ``group`` and, for val groups, its sketches (images and data)."""
     seeds = _scenes_for(config, group)
-    scene = _scene(seeds[index % len(seeds)])
+    scene = cached_apartment(seeds[index % len(seeds)])
     task = TaskConfig()
     grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
     counts = counts if counts is not None else Counter()
@@ -242,7 +231,7 @@ def build_dataset(
     scenes = {}
     for group, seeds in (("seen", cfg.seen_scenes), ("unseen", cfg.unseen_scenes)):
         for seed in seeds:
-            scene = _scene(seed)
+            scene = cached_apartment(seed)
             scenes[scene.name] = {
                 "seed": seed,
                 "group": group,

@@ -6,6 +6,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 
+def file_stem(episode_id: str) -> str:
+    """An episode id made safe as a file name (no path separators or colons)."""
+    return episode_id.replace("/", "_").replace(":", "_")
+
+
 @dataclass(frozen=True)
 class Episode:
     """One navigation task: a scene, a start pose and a goal."""

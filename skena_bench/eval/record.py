@@ -8,6 +8,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from skena_bench.dataset.episode import file_stem
 from skena_bench.env import SkeNaEnv
 
 
@@ -21,7 +22,7 @@ class EpisodeRecorder:
         self.size = size
 
     def __call__(self, env: SkeNaEnv, record: dict[str, Any], depth_frames: list[np.ndarray]) -> None:
-        name = record["episode_id"].replace("/", "_").replace(":", "_")
+        name = file_stem(record["episode_id"])
         layout = env.topdown(self.size)
         sketch = cv2.resize(env._sketch_obs["sketch"], (self.size, self.size), interpolation=cv2.INTER_AREA)
         panel = np.concatenate([layout, np.full((self.size, 8, 3), 255, np.uint8), sketch], axis=1)

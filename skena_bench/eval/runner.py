@@ -34,7 +34,7 @@ from skena_bench.agents import EpisodeStart, PrivilegedAccess, make_agent
 from skena_bench.config import RENDERERS, TASK_VERSION, TaskConfig
 from skena_bench.dataset.splits import check_split
 from skena_bench.dataset.store import Dataset
-from skena_bench.env import ACTION_NAMES, SkeNaEnv
+from skena_bench.env import SkeNaEnv, as_action
 from skena_bench.eval.schema import SCHEMA_VERSION, validate
 from skena_bench.metrics import aggregate
 
@@ -107,11 +107,7 @@ def sidecar_path(results: Path) -> Path:
 
 
 def _action_error(agent_name: str, action: Any, step: int) -> str | None:
-    try:
-        ok = not isinstance(action, (bool, str, bytes)) and float(action) == int(action) and int(action) in ACTION_NAMES
-    except (TypeError, ValueError, OverflowError):
-        ok = False
-    if ok:
+    if as_action(action) is not None:
         return None
     return (
         f"agent {agent_name!r} returned invalid action {action!r} at step {step}; "

@@ -13,6 +13,7 @@ so the same seed gives the same scene (and the same ``content_hash``) anywhere.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 from dataclasses import dataclass
@@ -279,18 +280,19 @@ def _adjacency(rects: list[_Rect], min_span: float) -> dict[tuple[int, int], tup
     return adj
 
 
+def _find(parent: list[int], a: int) -> int:
+    """Union-find root of ``a`` (with path halving)."""
+    while parent[a] != a:
+        parent[a] = parent[parent[a]]
+        a = parent[a]
+    return a
+
+
 def _connected(n: int, edges) -> bool:
     parent = list(range(n))
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            parent[a] = parent[parent[a]]
-            a = parent[a]
-        return a
-
     for i, j in edges:
-        parent[find(i)] = find(j)
-    return len({find(i) for i in range(n)}) == 1
+        parent[_find(parent, i)] = _find(parent, j)
+    return len({_find(parent, i) for i in range(n)}) == 1
 
 
 def _drop_corner_room(rng: np.random.Generator, rects: list[_Rect], keep: set[int], min_span: float):
@@ -343,15 +345,9 @@ def _door_graph(rng: np.random.Generator, adj, types: list[str], cfg: ApartmentC
     edges = sorted(adj, key=lambda e: weight(*e))
     n = len(types)
     parent = list(range(n))
-
-    def find(a: int) -> int:
-        while parent[a] != a:
-            a = parent[a]
-        return a
-
     tree, extra = [], []
     for i, j in edges:
-        a, b = find(i), find(j)
+        a, b = _find(parent, i), _find(parent, j)
         if a != b:
             parent[a] = b
             tree.append((i, j))
@@ -555,6 +551,12 @@ def generate_apartment(seed: int, config: ApartmentConfig | None = None) -> Scen
         if scene is not None:
             return scene
     raise RuntimeError(f"could not generate a valid apartment for seed {seed} with {cfg}")
+
+
+@functools.lru_cache(maxsize=16)
+def cached_apartment(seed: int) -> Scene:
+    """``generate_apartment(seed)`` with the default config, kept in a per-process LRU (scenes are immutable)."""
+    return generate_apartment(seed)
 
 
 def _try_generate(rng: np.random.Generator, seed: int, cfg: ApartmentConfig) -> Scene | None:

@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from skena_bench.dataset.episode import file_stem
 from skena_bench.sketch.markers import GOAL_COLOR, START_COLOR
 
 
@@ -94,7 +95,7 @@ def import_user_sketch(
         raise MarkerError("the blue start dot has no heading arrow; draw one or pass --heading DEGREES")
     out = Path(store) / split
     out.mkdir(parents=True, exist_ok=True)
-    safe = episode_id.replace("/", "_").replace(":", "_")
+    safe = file_stem(episode_id)
     cv2.imwrite(str(out / f"{safe}.png"), cv2.cvtColor(square, cv2.COLOR_RGB2BGR))
     meta = {
         "episode_id": episode_id,
@@ -111,7 +112,7 @@ def import_user_sketch(
 
 def load_user_sketch(store: str | Path, split: str, episode_id: str) -> tuple[np.ndarray, dict] | None:
     """(RGB image, metadata) of a stored user sketch for the episode, or None when there is none."""
-    safe = episode_id.replace("/", "_").replace(":", "_")
+    safe = file_stem(episode_id)
     meta_path = Path(store) / split / f"{safe}.json"
     if not meta_path.is_file():
         return None
