@@ -13,10 +13,11 @@ import difflib
 import hashlib
 import importlib
 import importlib.util
+import inspect
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from importlib.metadata import entry_points
+from importlib.metadata import entry_points, packages_distributions, version
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
@@ -68,14 +69,36 @@ class Agent(Protocol):
 
 @dataclass(frozen=True)
 class AgentInfo:
-    """How an agent describes itself in a results file."""
+    """How an agent describes itself in a results file: what it says, and what the runner measured."""
 
     name: str
+    """Display name (the agent's ``name`` attribute)."""
     spec: str
+    """How it was looked up: registered name, ``module:Class`` or ``file.py:Class``."""
     version: str
+    """The agent's ``version`` attribute."""
     privileged: bool
+    """Whether it reads ground truth beyond depth, sketch and odometry."""
     checkpoint: str | None
+    """Checkpoint path, if any."""
     checkpoint_sha256: str | None
+    """sha256 of the checkpoint file."""
+    distribution: str | None = None
+    """The installed distribution that provides the agent's code (None for a loose file)."""
+    distribution_version: str | None = None
+    """That distribution's version."""
+    source_sha256: str | None = None
+    """sha256 of the source file that defines the agent class."""
+
+    def code_identity(self) -> dict[str, str | None]:
+        """What a resumed run must share with the run it continues: the code and the weights."""
+        return {
+            "spec": self.spec,
+            "distribution": self.distribution,
+            "distribution_version": self.distribution_version,
+            "source_sha256": self.source_sha256,
+            "checkpoint_sha256": self.checkpoint_sha256,
+        }
 
 
 class AgentNotFound(ValueError):
@@ -100,11 +123,26 @@ def registered_agents() -> dict[str, str]:
     return out
 
 
+def builtin_agents() -> dict[str, bool]:
+    """The agents skena-bench itself registers, by name, with their ``privileged`` flag.
+
+    A results file that claims one of these names must be that agent: the leaderboard checks it.
+    """
+    out = {}
+    for name, eps in _entry_points().items():
+        if any(ep.dist is not None and ep.dist.name == "skena-bench" for ep in eps):
+            out[name] = bool(getattr(load_agent_class(name), "privileged", False))
+    return out
+
+
 def _load_target(target: str) -> type:
     module_name, _, attr = target.partition(":")
     if not attr:
         raise AgentNotFound(f"{target!r} is not of the form package.module:Class")
-    module = importlib.import_module(module_name)
+    try:
+        module = importlib.import_module(module_name)
+    except Exception as exc:  # a user's module can fail in any way; say which and why in one line
+        raise AgentNotFound(f"cannot import {module_name!r} for agent {target!r}: {type(exc).__name__}: {exc}") from exc
     try:
         return getattr(module, attr)
     except AttributeError as exc:
@@ -121,7 +159,14 @@ def _load_file(spec: str) -> type:
     assert module_spec is not None and module_spec.loader is not None
     module = importlib.util.module_from_spec(module_spec)
     sys.modules[module_name] = module
-    module_spec.loader.exec_module(module)
+    try:
+        module_spec.loader.exec_module(module)
+    except SyntaxError as exc:
+        sys.modules.pop(module_name, None)
+        raise AgentNotFound(f"{path}:{exc.lineno}: syntax error in the agent file: {exc.msg}") from exc
+    except Exception as exc:
+        sys.modules.pop(module_name, None)
+        raise AgentNotFound(f"{path} failed to import: {type(exc).__name__}: {exc}") from exc
     if not hasattr(module, attr):
         raise AgentNotFound(f"{path} defines no {attr!r}")
     return getattr(module, attr)
@@ -143,6 +188,20 @@ def load_agent_class(spec: str) -> type:
     return _load_target(agents[spec])
 
 
+def _provenance(cls: type) -> tuple[str | None, str | None, str | None]:
+    """(distribution, its version, sha256 of the defining source file) of an agent class."""
+    try:
+        source = inspect.getsourcefile(cls)
+    except TypeError:
+        source = None
+    digest = sha256_file(Path(source)) if source and Path(source).is_file() else None
+    top = cls.__module__.partition(".")[0]
+    dists = sorted(set(packages_distributions().get(top) or ()))
+    if len(dists) != 1:
+        return None, None, digest
+    return dists[0], version(dists[0]), digest
+
+
 def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentInfo]:
     """An agent instance for ``spec`` (given ``checkpoint=`` when one is passed) and its description."""
     cls = load_agent_class(spec)
@@ -152,6 +211,7 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
     if not isinstance(agent, Agent):
         raise TypeError(f"{spec} is not an agent: it needs reset(start) and act(observation) methods")
     ckpt = checkpoint or getattr(agent, "checkpoint", None)
+    distribution, distribution_version, source_sha256 = _provenance(cls)
     info = AgentInfo(
         name=str(getattr(agent, "name", spec.rpartition(":")[2] or spec)),
         spec=spec,
@@ -159,5 +219,8 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
         privileged=bool(getattr(agent, "privileged", False)),
         checkpoint=str(ckpt) if ckpt else None,
         checkpoint_sha256=sha256_file(Path(ckpt)) if ckpt and Path(ckpt).is_file() else None,
+        distribution=distribution,
+        distribution_version=distribution_version,
+        source_sha256=source_sha256,
     )
     return agent, info

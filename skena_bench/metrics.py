@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-PERCENT_METRICS = ("success", "spl", "soft_spl")
+PERCENT_METRICS = ("success", "spl", "soft_spl", "soft_spl_paper")
 """Metrics reported in percent, as in the paper."""
 
 
@@ -30,10 +30,21 @@ def spl(success_value: float, geodesic_distance: float, path_length: float) -> f
 
 
 def soft_spl(geodesic_distance: float, final_distance: float, path_length: float) -> float:
-    """``max(0, 1 - dT / d0) * d0 / max(d0, L)``: progress toward the goal, weighted by efficiency."""
+    """``max(0, 1 - dT / d0) * d0 / max(d0, L)``: progress toward the goal, weighted by efficiency (Habitat's)."""
     _check_distance(geodesic_distance)
     progress = max(0.0, 1.0 - final_distance / geodesic_distance)
     return progress * geodesic_distance / max(geodesic_distance, path_length)
+
+
+def soft_spl_paper(success_value: float, geodesic_distance: float, final_distance: float, path_length: float) -> float:
+    """SoftSPL as the SkeNa paper's tables score it: a successful episode's progress counts as 1.
+
+    Equal to SPL on a success and to Habitat's ``soft_spl`` on a failure. The paper's human rows
+    (SoftSPL = SPL at SR 100 with DTG > 0) cannot come from Habitat's formula; this one fits them.
+    """
+    if success_value:
+        return spl(success_value, geodesic_distance, path_length)
+    return soft_spl(geodesic_distance, final_distance, path_length)
 
 
 @dataclass
@@ -69,6 +80,7 @@ class EpisodeMeasure:
             "success": s,
             "spl": spl(s, self.geodesic_distance, self.path_length),
             "soft_spl": soft_spl(self.geodesic_distance, self.distance_to_goal, self.path_length),
+            "soft_spl_paper": soft_spl_paper(s, self.geodesic_distance, self.distance_to_goal, self.path_length),
             "dtg": self.distance_to_goal,
             "geodesic_distance": self.geodesic_distance,
             "path_length": self.path_length,
@@ -97,12 +109,12 @@ def mean_ci(values: Sequence[float], confidence: float = 0.95) -> dict[str, floa
 def aggregate(records: Sequence[Mapping[str, Any]]) -> dict[str, Any]:
     """Aggregates over per-episode records: mean and 95 % CI of each metric, and the count.
 
-    success, spl and soft_spl come out in percent, dtg and path_length in metres.
+    success, spl, soft_spl and soft_spl_paper come out in percent, dtg and path_length in metres.
     """
     if not records:
         raise ValueError("cannot aggregate zero episodes")
     out: dict[str, Any] = {"episodes": len(records)}
-    for key in ("success", "spl", "soft_spl", "dtg", "path_length", "steps", "collisions"):
+    for key in (*PERCENT_METRICS, "dtg", "path_length", "steps", "collisions"):
         scale = 100.0 if key in PERCENT_METRICS else 1.0
         stat = mean_ci([float(r[key]) * scale for r in records])
         out[key] = stat
@@ -122,6 +134,7 @@ def format_table(agg: Mapping[str, Any]) -> str:
         ("SR", cell(agg["success"], " %")),
         ("SPL", cell(agg["spl"], " %")),
         ("SoftSPL", cell(agg["soft_spl"], " %")),
+        ("SoftSPL (paper)", cell(agg["soft_spl_paper"], " %")),
         ("DTG", cell(agg["dtg"], " m")),
         ("episodes", str(agg["episodes"])),
     ]
