@@ -49,11 +49,16 @@ def _bench(args: argparse.Namespace) -> int:
 
 def _dataset_build(args: argparse.Namespace) -> int:
     from skena_bench.dataset.build import DatasetConfig, build_dataset
+    from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION
 
     extra = {"seed": args.seed, "val_episodes": args.val_episodes}
     config = DatasetConfig.with_scene_count(args.scenes, **extra) if args.scenes else DatasetConfig(**extra)
     manifest = build_dataset(
-        args.out, config, materialise_train=args.train_episodes, workers=args.workers, overwrite=args.overwrite
+        args.out or f"{DATASET_NAME}-v{DATASET_VERSION}",
+        config,
+        materialise_train=args.train_episodes,
+        workers=args.workers,
+        overwrite=args.overwrite,
     )
     print(f"wrote {manifest}")
     from skena_bench.dataset.store import EMBEDDED_ROOT, sha256_file
@@ -128,6 +133,9 @@ def _eval(args: argparse.Namespace) -> int:
         record=args.record,
         record_gif=args.record_gif,
         data=args.data,
+        step_timeout=args.step_timeout or None,
+        episode_timeout=args.episode_timeout or None,
+        allow_modified_data=args.allow_modified_data,
     )
     results, path = run_eval(config, progress=not args.quiet)
     agent = results["agent"]
@@ -189,7 +197,9 @@ def _sketch_import(args: argparse.Namespace) -> int:
     from skena_bench.sketch.user import import_user_sketch
 
     _, episode = _find_episode(args.data, args.split, args.episode)
-    path = import_user_sketch(args.image, args.store, args.split, episode.episode_id, args.heading)
+    path = import_user_sketch(
+        args.image, args.store, args.split, episode.episode_id, args.heading, args.size, args.keep_original
+    )
     print(f"stored the sketch for {episode.episode_id} in {path}")
     print(f"use it with gymnasium.make('skena/SkeNa-v1', split={args.split!r}, user_sketches={args.store!r})")
     return 0
@@ -216,6 +226,23 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--record", help="directory for per-episode pictures (path over the layout beside the sketch)")
     e.add_argument("--record-gif", action="store_true", help="with --record: also a GIF of the depth frames")
     e.add_argument("--data", help="dataset directory (default: the dataset embedded in the package)")
+    e.add_argument(
+        "--step-timeout",
+        type=float,
+        default=30.0,
+        help="seconds one agent call may take before the episode is a timeout error (0: no limit)",
+    )
+    e.add_argument(
+        "--episode-timeout",
+        type=float,
+        default=600.0,
+        help="seconds one episode may take before it is a timeout error (0: no limit)",
+    )
+    e.add_argument(
+        "--allow-modified-data",
+        action="store_true",
+        help="run on data that differs from its manifest; the results are marked not comparable",
+    )
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_eval)
 
@@ -245,7 +272,7 @@ def build_parser() -> argparse.ArgumentParser:
     dsub = d.add_subparsers(dest="action", required=True)
     db = dsub.add_parser("build", help="build the dataset (val splits with sketches, optional train episodes)",
                          epilog=EXAMPLES["dataset build"])  # fmt: skip
-    db.add_argument("--out", default="sor-procedural-v1", help="output directory")
+    db.add_argument("--out", help="output directory (default: sor-procedural-v<dataset version>)")
     db.add_argument("--scenes", type=int, help="total scenes, split 60:11 seen:unseen (default: 60 + 11)")
     db.add_argument("--train-episodes", type=int, default=0, help="materialise this many train episodes")
     db.add_argument("--val-episodes", type=int, default=400, help="episodes per val split")
@@ -284,6 +311,8 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument(
         "--heading", type=float, help="start heading in degrees (counter-clockwise from right) if no arrow"
     )
+    imp.add_argument("--size", type=int, default=256, help="stored sketch size in pixels (the env's sketch_size)")
+    imp.add_argument("--keep-original", action="store_true", help="also keep the image file as given")
     imp.set_defaults(func=_sketch_import)
     return parser
 
@@ -293,9 +322,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, RuntimeError, FileNotFoundError, FileExistsError, TypeError) as exc:
+    except (ValueError, RuntimeError, OSError, TypeError) as exc:
         print(f"skena-bench {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return getattr(exc, "exit_code", 2)
 
 
 if __name__ == "__main__":

@@ -8,6 +8,7 @@ versions are never ranked together.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -125,5 +126,5 @@ class TaskConfig:
         return dataclasses.replace(self, camera=camera)
 
     def to_dict(self) -> dict[str, Any]:
-        """A JSON-ready dict of every field, for results files."""
-        return dataclasses.asdict(self)
+        """A JSON-ready dict of every field, for results files (tuples as lists, as JSON reads them back)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))

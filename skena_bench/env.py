@@ -6,6 +6,7 @@ import dataclasses
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import cv2
@@ -67,6 +68,23 @@ def as_action(value: Any) -> int | None:
     return a if a in ACTION_NAMES else None
 
 
+def _resolution(value: Any) -> tuple[int, int]:
+    """(width, height) from ``resolution``: one int for a square image or a (width, height) pair of ints."""
+    pair = (value, value) if not isinstance(value, (tuple, list)) else tuple(value)
+    if len(pair) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in pair):
+        raise ValueError(
+            f"resolution={value!r}; give an integer number of pixels (e.g. 128) or a (width, height) pair of integers"
+        )
+    return int(pair[0]), int(pair[1])
+
+
+def _episode_index(value: Any) -> int:
+    """``options["episode_index"]`` as an int; refuses bools, strings and floats."""
+    if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
+        raise ValueError(f"episode_index={value!r}; give an integer index into the split")
+    return int(value)
+
+
 def wrap_angle(a: float) -> float:
     """Angle wrapped into [-pi, pi)."""
     return (a + math.pi) % (2 * math.pi) - math.pi
@@ -116,12 +134,17 @@ class SkeNaEnv(gym.Env):
         if sketch_style not in ("low", "high", "random"):
             raise ValueError(f"sketch_style={sketch_style!r}; choose 'low', 'high' or 'random'")
         self.sketch_style = sketch_style
+        if user_sketches is not None and not Path(user_sketches).is_dir():
+            raise FileNotFoundError(
+                f"user_sketches={str(user_sketches)!r} is not a directory; import drawings into it first with "
+                "`skena-bench sketch import --store DIR ...`, or leave user_sketches out"
+            )
         self.user_sketches = user_sketches
         self._cursor = 0
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode={render_mode!r}; supported: {self.metadata['render_modes']}")
         base = task or TaskConfig()
-        width, height = (resolution, resolution) if isinstance(resolution, int) else resolution
+        width, height = _resolution(resolution)
         self.task = dataclasses.replace(
             base.with_resolution(width, height),
             rgb=rgb or base.rgb,
@@ -143,6 +166,7 @@ class SkeNaEnv(gym.Env):
         self._world: World | None = None
         self._camera: Camera | FastDepthCamera | None = None
         self._episode: Episode | None = None
+        self._measure: EpisodeMeasure | None = None
         self._done = True
 
         cam = self.task.camera
@@ -184,6 +208,20 @@ class SkeNaEnv(gym.Env):
         """The distance field toward the current goal."""
         return self._field
 
+    @property
+    def sketch_observation(self) -> dict[str, np.ndarray]:
+        """The current episode's sketch and its markers, as the agent sees them (fresh copies)."""
+        if self._episode is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return {k: v.copy() for k, v in self._sketch_obs.items()}
+
+    @property
+    def measure(self) -> EpisodeMeasure:
+        """The current episode's metrics so far (read it, do not change it); set by ``reset``."""
+        if self._measure is None:
+            raise RuntimeError("no episode yet: call reset() first")
+        return self._measure
+
     def _load_scene(self, scene: Scene) -> None:
         """Build the world for ``scene`` unless it is already loaded (bodies are reused across episodes)."""
         if self._world is not None and self._world.scene.content_hash() == scene.content_hash():
@@ -207,7 +245,7 @@ class SkeNaEnv(gym.Env):
         elif self._split_view is not None and self.split != "train":
             episodes = self._split_view.episodes
             if "episode_index" in options:
-                self._cursor = int(options["episode_index"])
+                self._cursor = _episode_index(options["episode_index"])
                 if not 0 <= self._cursor < len(episodes):
                     raise ValueError(f"episode_index {self._cursor} outside 0..{len(episodes) - 1} of {self.split}")
             episode = episodes[self._cursor % len(episodes)]
@@ -215,7 +253,8 @@ class SkeNaEnv(gym.Env):
             scene = self.dataset.scene(episode.scene_id)
             sketch = self._shipped_sketch(episode)
         elif self._split_view is not None:
-            episode, scene = self._train_episode(options.get("episode_index"))
+            index = options.get("episode_index")
+            episode, scene = self._train_episode(None if index is None else _episode_index(index))
         else:
             episode, scene, sketch = self._fresh_episode()
         self._load_scene(scene)  # first, so a scene the renderer cannot draw fails before any other work
@@ -388,8 +427,7 @@ class SkeNaEnv(gym.Env):
             [min(max(x, -POSE_LIMIT), POSE_LIMIT), min(max(y, -POSE_LIMIT), POSE_LIMIT), yaw], dtype=np.float32
         )
         # Fresh arrays every call: callers keep observations, so none may alias another.
-        sketch = {k: v.copy() for k, v in self._sketch_obs.items()}
-        obs = {"depth": frame.depth, **sketch, "pose": pose}
+        obs = {"depth": frame.depth, **self.sketch_observation, "pose": pose}
         if self.task.rgb:
             obs["rgb"] = frame.rgb
         return obs

@@ -73,9 +73,14 @@ class EpisodeMeasure:
         self.distance_to_goal = distance_to_goal
         self.called_stop = self.called_stop or stopped
 
-    def result(self) -> dict[str, Any]:
-        """success, spl, soft_spl, dtg and the rest of the episode's record."""
-        s = success(self.called_stop, self.distance_to_goal, self.success_distance)
+    def result(self, aborted: bool = False) -> dict[str, Any]:
+        """success, spl, soft_spl, dtg and the rest of the episode's record.
+
+        ``aborted``: the episode ended in an agent error, a timeout or a dead worker; it is a failure
+        at every threshold, whatever the distance it reached.
+        """
+        stopped = self.called_stop and not aborted
+        s = success(stopped, self.distance_to_goal, self.success_distance)
         return {
             "success": s,
             "spl": spl(s, self.geodesic_distance, self.path_length),
@@ -87,7 +92,7 @@ class EpisodeMeasure:
             "steps": self.steps,
             "collisions": self.collisions,
             "called_stop": self.called_stop,
-            "success_at": {f"{t:g}": success(self.called_stop, self.distance_to_goal, t) for t in self.thresholds},
+            "success_at": {f"{t:g}": success(stopped, self.distance_to_goal, t) for t in self.thresholds},
         }
 
 

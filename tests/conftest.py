@@ -2,9 +2,23 @@
 
 from __future__ import annotations
 
+import os
+import shutil
+import tempfile
+
 import pytest
 
 from skena_bench.scenes.types import Box, Room, Scene
+
+# The scene cache lives in a directory of this session, never the user's ~/.cache. Set at import
+# time, in os.environ, so subprocesses the tests spawn (CLI runs, worker pools) inherit it too.
+SCENE_CACHE = tempfile.mkdtemp(prefix="skena-bench-test-cache-")
+os.environ["SKENA_BENCH_CACHE"] = SCENE_CACHE
+
+
+def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
+    shutil.rmtree(SCENE_CACHE, ignore_errors=True)
+
 
 WALL = 0.1
 HEIGHT = 2.5

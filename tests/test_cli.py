@@ -18,7 +18,7 @@ def test_eval_prints_metrics_and_writes_json(tmp_path, capsys):
     assert data["aggregates"]["episodes"] == 2 and len(data["episodes"]) == 2
     assert data["aggregates"]["success"]["mean"] == 100.0
     assert data["task"]["config"]["forward_step"] == 0.25 and data["task"]["version"] == "1"
-    assert data["dataset"]["version"] == "sor-procedural-v1" and data["split"] == "val_unseen_high"
+    assert data["dataset"]["version"] == "sor-procedural-v2" and data["split"] == "val_unseen_high"
 
 
 def test_bench_prints_the_table(capsys):

@@ -2,15 +2,19 @@
 
 import json
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from skena_bench.config import TaskConfig
+from skena_bench.dataset import store
 from skena_bench.dataset.build import DatasetConfig, build_dataset, expert_solves, make_episode
+from skena_bench.dataset.episode import Episode
 from skena_bench.dataset.splits import SPLITS, VAL_SPLITS
 from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError, sha256_file
 from skena_bench.env import SkeNaEnv
+from skena_bench.nav.geodesic import GeodesicField
 
 TINY = DatasetConfig.with_scene_count(3, val_episodes=3)
 
@@ -73,6 +77,12 @@ def test_tiny_splits_and_episodes(tiny):
         assert len(eps) == 3 and all(e.split == name for e in eps)
     with pytest.raises(ValueError, match="Did you mean 'val_seen_low'"):
         tiny.split("val_seen_lo")
+
+
+def test_check_split_of_a_materialised_train_split(tiny):
+    check = tiny.check_split("train")
+    assert check.modified == () and check.episodes == 3
+    assert check.split_hash != tiny.check_split("val_seen_low").split_hash
 
 
 def test_train_episodes_are_deterministic_and_not_val(tiny):
@@ -172,3 +182,69 @@ def test_more_rooms_more_strokes_across_the_dataset(embedded):
     eps = embedded.split("val_seen_high").episodes + embedded.split("val_unseen_high").episodes
     rho = spearmanr([len(set(e.info["room_ids"])) for e in eps], [e.info["strokes"] for e in eps])[0]
     assert rho > 0.5
+
+
+def _d0_mismatches(episodes: list[Episode]) -> list[tuple[str, float, float]]:
+    """(episode id, stored d0, d0 on the env's grid) wherever the two differ by more than 1e-5 m."""
+    dataset, task = Dataset(), TaskConfig()
+    out = []
+    for ep in episodes:
+        grid = dataset.scene(ep.scene_id).navigability(task.agent_radius, task.grid_cell, task.agent_height)
+        d0 = GeodesicField(grid, ep.goal_position).distance(*ep.start_position)
+        if abs(d0 - ep.geodesic_distance) > 1e-5:
+            out.append((ep.episode_id, ep.geodesic_distance, d0))
+    return out
+
+
+def test_stored_d0_is_the_env_grids_distance_with_an_empty_and_a_warm_cache(embedded, tmp_path, monkeypatch):
+    monkeypatch.setenv("SKENA_BENCH_CACHE", str(tmp_path))
+    sample = [ep for name in ("val_seen_low", "val_unseen_low") for ep in embedded.split(name).episodes[::20]]
+    assert len(sample) == 40
+    assert _d0_mismatches(sample) == []  # scenes generated
+    assert len({ep.scene_id for ep in sample}) == len(list((tmp_path / "scenes").glob("*.json.gz")))
+    assert _d0_mismatches(sample) == []  # scenes loaded from the cache
+
+
+@pytest.fixture
+def embedded_copy(tmp_path) -> Path:
+    root = tmp_path / "copy"
+    shutil.copytree(EMBEDDED_ROOT, root)
+    return root
+
+
+def test_check_split_of_a_pristine_copy(embedded, embedded_copy):
+    shipped, copy = embedded.check_split("val_seen_low"), Dataset(embedded_copy).check_split("val_seen_low")
+    assert shipped.modified == () and copy.modified == ()
+    assert copy.split_hash == shipped.split_hash and copy.episodes == 400
+    assert Dataset(embedded_copy).check_split("val_seen_high").split_hash != copy.split_hash
+    train = embedded.check_split("train")
+    assert train.modified == () and train.episodes == embedded.manifest["splits"]["train"]["episodes"]
+
+
+def test_check_split_names_an_edited_episode_list(embedded, embedded_copy):
+    path = embedded_copy / "episodes" / "val_seen.json"
+    records = json.loads(path.read_text())
+    start = records[5]["start_position"]
+    records[5]["goal_position"] = [start[0] + 0.1, start[1]]
+    path.write_text(json.dumps(records, indent=1, sort_keys=True) + "\n")
+    dataset = Dataset(embedded_copy)
+    check = dataset.check_split("val_seen_low")
+    assert check.modified == ("episodes/val_seen.json",)
+    assert check.split_hash != embedded.check_split("val_seen_low").split_hash
+    assert dataset.check_split("val_unseen_low").modified == ()
+
+
+def test_check_split_lists_a_deleted_sketch_and_a_bad_manifest(embedded, embedded_copy, monkeypatch):
+    (embedded_copy / "sketches" / "val_unseen_high" / "00042.png").unlink()
+    dataset = Dataset(embedded_copy)
+    assert dataset.check_split("val_unseen_high").modified == ("sketches/val_unseen_high/00042.png",)
+    assert dataset.check_split("val_unseen_low").modified == ()
+    with pytest.raises(DatasetError, match="Did you mean 'val_seen_low'"):
+        dataset.check_split("val_seen_lo")
+
+    manifest = json.loads((embedded_copy / "manifest.json").read_text())
+    manifest["dataset_hash"] = "0" * 64
+    (embedded_copy / "manifest.json").write_text(json.dumps(manifest))
+    assert Dataset(embedded_copy).check_split("val_seen_low").modified == ("manifest.json",)
+    monkeypatch.setattr(store, "EMBEDDED_MANIFEST_SHA256", "0" * 64)
+    assert embedded.check_split("val_seen_low").modified == ("manifest.json",)

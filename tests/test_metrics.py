@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from skena_bench.metrics import EpisodeMeasure, aggregate, mean_ci, soft_spl, spl, success
+from skena_bench.metrics import EpisodeMeasure, aggregate, mean_ci, soft_spl, soft_spl_paper, spl, success
 
 
 def walk(d0: float, moves: list[tuple[float, bool, float]], stop: bool) -> dict:
@@ -84,13 +84,14 @@ def test_zero_start_distance_is_an_error():
 def test_aggregate_percent_and_ci():
     base = {"path_length": 1.0, "steps": 1, "collisions": 0, "success_at": {"1": 1.0}}
     recs = [
-        {**base, "success": 1.0, "spl": 0.8, "soft_spl": 0.9, "dtg": 0.5},
-        {**base, "success": 0.0, "spl": 0.0, "soft_spl": 0.2, "dtg": 4.5},
+        {**base, "success": 1.0, "spl": 0.8, "soft_spl": 0.9, "soft_spl_paper": 0.8, "dtg": 0.5},
+        {**base, "success": 0.0, "spl": 0.0, "soft_spl": 0.2, "soft_spl_paper": 0.2, "dtg": 4.5},
     ]
     agg = aggregate(recs)
     assert agg["episodes"] == 2
     assert agg["success"]["mean"] == pytest.approx(50.0)
     assert agg["spl"]["mean"] == pytest.approx(40.0)
+    assert agg["soft_spl_paper"]["mean"] == pytest.approx(50.0)
     assert agg["dtg"]["mean"] == pytest.approx(2.5)
     # Student t, 1 dof: t(0.975) = 12.706; std of (0.5, 4.5) is 2.828, sem = 2.0.
     assert agg["dtg"]["ci95"] == pytest.approx(12.7062 * 2.0, rel=1e-4)
@@ -101,3 +102,25 @@ def test_mean_ci_single_value_has_no_interval():
     with pytest.raises(ValueError):
         aggregate([])
     assert math.isclose(mean_ci([1.0, 1.0, 1.0])["ci95"], 0.0)
+
+
+def test_soft_spl_paper_counts_a_success_as_full_progress():
+    """The paper's variant: a success 0.3 m from the goal scores like SPL; a failure like Habitat's SoftSPL."""
+    m = EpisodeMeasure(geodesic_distance=8.0, distance_to_goal=8.0)
+    for _ in range(40):  # 10 m walked
+        m.update(0.25, False, 0.3)
+    m.update(0.0, False, 0.3, stopped=True)
+    r = m.result()
+    assert r["success"] == 1.0 and r["spl"] == pytest.approx(8.0 / 10.0)
+    assert r["soft_spl_paper"] == pytest.approx(8.0 / 10.0)  # progress counted as 1
+    assert r["soft_spl"] == pytest.approx((1 - 0.3 / 8.0) * 8.0 / 10.0)  # Habitat's keeps the 0.3 m
+    assert soft_spl_paper(0.0, 8.0, 3.0, 10.0) == soft_spl(8.0, 3.0, 10.0)
+
+
+def test_an_aborted_episode_fails_at_every_threshold():
+    """An episode ended by an agent error or a timeout is a failure, even standing on the goal after STOP."""
+    m = EpisodeMeasure(geodesic_distance=5.0)
+    m.update(0.25, False, 0.2, stopped=True)
+    r = m.result(aborted=True)
+    assert r["success"] == 0.0 and r["spl"] == 0.0 and set(r["success_at"].values()) == {0.0}
+    assert r["soft_spl"] == pytest.approx(soft_spl(5.0, 0.2, 0.25)) and r["soft_spl_paper"] == r["soft_spl"]

@@ -1,6 +1,5 @@
 """The runner, agent plugins, results schema and leaderboard, as a user meets them."""
 
-import json
 import os
 import signal
 import subprocess

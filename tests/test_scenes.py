@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from skena_bench.scenes import ApartmentConfig, Box, Mesh, Scene, generate_apartment
+from skena_bench.dataset import store
+from skena_bench.scenes import ApartmentConfig, Box, Mesh, NavGrid, Room, Scene, generate_apartment
 from skena_bench.scenes.procedural import ROOM_TYPES
 
 SEEDS = range(24)
@@ -76,6 +77,68 @@ def test_serialisation_round_trip(tmp_path):
         loaded = Scene.load(path)
         assert loaded.content_hash() == scene.content_hash()
         assert loaded.to_dict() == scene.to_dict()
+
+
+def assert_same_grid(a: NavGrid, b: NavGrid) -> None:
+    """Byte-identical grids: origin, cell size, and every raster with its dtype and shape."""
+    assert (a.x0, a.y0, a.cell) == (b.x0, b.y0, b.cell)
+    for name in ("occupied", "navigable", "clearance", "room_ids"):
+        x, y = getattr(a, name), getattr(b, name)
+        assert x.dtype == y.dtype and x.shape == y.shape, name
+        assert np.array_equal(x, y), f"{name}: {(x != y).sum()} cells differ"
+
+
+def awkward_scene() -> Scene:
+    """Two rooms whose edges carry float noise (0.1 + 0.2, 3 * 1.1, ...) and lie on 5 cm cell boundaries."""
+    x0, y0, x1, y1 = 0.1 + 0.2, 0.7 + 0.1, 3 * 1.1, 0.1 * 33
+    mid, t = 0.15 * 11, 0.1
+    walls = (
+        Box(x0 - t, y0 - t, 0, x1 + t, y0, 2.5),
+        Box(x0 - t, y1, 0, x1 + t, y1 + t, 2.5),
+        Box(x0 - t, y0, 0, x0, y1, 2.5),
+        Box(x1, y0, 0, x1 + t, y1, 2.5),
+        Box(mid, y0, 0, mid + 0.05 * 3, 0.35 * 7, 2.5),
+    )
+    rooms = (
+        Room(0, "kitchen", ((x0, y0), (mid, y0), (mid, y1), (x0, y1))),
+        Room(1, "bedroom", ((mid, y0), (x1, y0), (x1, y1), (mid, y1))),
+    )
+    return Scene(name="awkward", walls=walls, rooms=rooms, ceiling_height=0.1 * 26, ceiling_color=(0.1 * 3,) * 3)
+
+
+def test_scenes_are_canonical_at_construction():
+    scene = awkward_scene()
+    assert (scene.walls[0].x0, scene.walls[2].x1, scene.walls[3].x0) == (0.2, 0.3, 3.3)
+    assert scene.rooms[0].polygon[0] == (0.3, 0.8) and scene.rooms[1].polygon[0] == (1.65, 0.8)
+    assert scene.ceiling_height == 2.6 and scene.ceiling_color == (0.3, 0.3, 0.3)
+    mesh = Mesh(np.array([[0.1 + 0.2, 0, 0], [1, 0, 0], [0, 1, 1]]), np.array([[0, 1, 2]]))
+    assert mesh.vertices[0, 0] == 0.3
+
+
+@pytest.mark.parametrize("seed", [None, 0, 7, 41], ids=lambda s: "awkward" if s is None else f"seed{s}")
+def test_generate_save_load_is_the_identity(seed, tmp_path):
+    scene = awkward_scene() if seed is None else generate_apartment(seed)
+    loaded = Scene.load(scene.save(tmp_path / "scene.json.gz"))
+    assert loaded.to_dict() == scene.to_dict()
+    assert loaded.content_hash() == scene.content_hash()
+    assert_same_grid(loaded.navigability(), scene.navigability())
+    assert Scene.load(loaded.save(tmp_path / "again.json.gz")).content_hash() == scene.content_hash()
+
+
+def test_dataset_scene_is_the_same_from_an_empty_and_a_warm_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("SKENA_BENCH_CACHE", str(tmp_path))
+    scene_ids = ["proc-00007", "proc-00041", "proc-1000003"]
+    fresh = [store.Dataset().scene(s) for s in scene_ids]
+    assert len(list((tmp_path / "scenes").glob("*.json.gz"))) == len(scene_ids)
+
+    def no_generation(seed):
+        raise AssertionError(f"scene seed {seed} regenerated although it is cached")
+
+    monkeypatch.setattr(store, "generate_apartment", no_generation)
+    cached = [store.Dataset().scene(s) for s in scene_ids]
+    for a, b in zip(fresh, cached):
+        assert a is not b and a.content_hash() == b.content_hash()
+        assert_same_grid(a.navigability(), b.navigability())
 
 
 def test_newer_format_is_refused():

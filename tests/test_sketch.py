@@ -164,6 +164,46 @@ def test_user_sketch_import_round_trip(tmp_path):
         import_user_sketch(path, tmp_path / "store", "val_seen_high", "val_seen-00001")
     import_user_sketch(path, tmp_path / "store", "val_seen_high", "val_seen-00001", heading_degrees=90)
     image, meta = load_user_sketch(tmp_path / "store", "val_seen_high", "val_seen-00001")
-    assert image.shape == (400, 400, 3)  # padded square
+    assert image.shape == (256, 256, 3)  # padded square, stored at the env's sketch size
     assert meta["sketch_heading"] == pytest.approx(math.pi / 2)
     assert load_user_sketch(tmp_path / "store", "val_seen_high", "val_seen-00002") is None
+    assert not list((tmp_path / "store" / "val_seen_high").glob("*.original.*"))
+    import_user_sketch(path, tmp_path / "kept", "val_seen_high", "val_seen-00001", 90, size=512, keep_original=True)
+    image, meta = load_user_sketch(tmp_path / "kept", "val_seen_high", "val_seen-00001")
+    assert image.shape == (512, 512, 3)
+    assert (tmp_path / "kept" / "val_seen_high" / meta["original_file"]).read_bytes() == path.read_bytes()
+
+
+def test_transparent_drawings_are_put_on_white_paper(tmp_path):
+    rgba = np.zeros((300, 400, 4), np.uint8)  # a drawing app's transparent background
+    drawing = user_drawing()
+    ink = drawing.min(axis=2) < 250
+    rgba[ink, :3], rgba[ink, 3] = drawing[ink], 255
+    path = tmp_path / "transparent.png"
+    cv2.imwrite(str(path), cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGRA))
+    import_user_sketch(path, tmp_path / "store", "val_seen_high", "val_seen-00001")
+    image, meta = load_user_sketch(tmp_path / "store", "val_seen_high", "val_seen-00001")
+    assert image[0, 0].tolist() == [255, 255, 255]
+    assert meta["sketch_goal"] == pytest.approx([320 / 400, (70 + 50) / 400], abs=0.01)
+
+
+def test_a_huge_scan_is_imported_in_bounded_memory(tmp_path):
+    """A 10000 x 10000 scan: downscaled on import, so the process stays far below the 4.5 GB a full-size pass took."""
+    import subprocess
+    import sys
+
+    big = cv2.resize(user_drawing(), (10000, 7500), interpolation=cv2.INTER_NEAREST)
+    path = tmp_path / "scan.png"
+    cv2.imwrite(str(path), cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+    del big
+    # VmHWM, the peak of this process's own memory: ru_maxrss would also count the forking pytest's pages
+    code = (
+        "import re; from pathlib import Path; from skena_bench.sketch.user import import_user_sketch; "
+        f"import_user_sketch({str(path)!r}, {str(tmp_path / 'store')!r}, 'val_seen_high', 'val_seen-00001'); "
+        "print(re.search(r'VmHWM:\\s+(\\d+) kB', Path('/proc/self/status').read_text()).group(1))"
+    )
+    peak_kb = int(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
+    assert peak_kb < 900_000, f"peak {peak_kb / 1e6:.2f} GB"
+    image, meta = load_user_sketch(tmp_path / "store", "val_seen_high", "val_seen-00001")
+    assert image.shape == (256, 256, 3)
+    assert meta["sketch_start"] == pytest.approx([80 / 400, (220 + 50) / 400], abs=0.01)

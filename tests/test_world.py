@@ -89,7 +89,7 @@ def test_random_walk_never_enters_an_obstacle(two_rooms):
             assert env.position == before
         assert clearance(two_rooms, *env.position) >= task.agent_radius - 1e-4
     assert collisions > 20  # the walk did press against walls and furniture
-    assert env._measure.collisions == collisions
+    assert env.measure.collisions == collisions
 
 
 def test_world_collision_query_matches_geometry(two_rooms):

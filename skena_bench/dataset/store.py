@@ -19,10 +19,10 @@ from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
 
 DATASET_NAME = "sor-procedural"
-DATASET_VERSION = "1"
+DATASET_VERSION = "2"
 EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
 MANIFEST = "manifest.json"
-EMBEDDED_MANIFEST_SHA256 = "3d0b5a8d9a76175f77c2419a0bbc250a140df26adb04d914d0b576f1dbe06914"
+EMBEDDED_MANIFEST_SHA256 = "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748"
 """sha256 of the embedded manifest: the one checksum the manifest cannot carry itself (rebuilds update it)."""
 
 
@@ -37,6 +37,23 @@ def sha256_file(path: Path) -> str:
 
 class DatasetError(RuntimeError):
     """A dataset on disk is missing, corrupt or from a newer version."""
+
+
+MISSING = "missing"
+"""Stands in for the sha256 of a file that is not on disk."""
+
+
+@dataclass(frozen=True)
+class SplitCheck:
+    """The files one split reads, as they are on disk, against the manifest's checksums."""
+
+    split_hash: str
+    """sha256 over the sorted ``"rel:sha256\\n"`` lines of the split's files as found on disk."""
+    episodes: int
+    """Episodes in the split, as the manifest counts them."""
+    modified: tuple[str, ...]
+    """Sorted relative paths of the split's files that are missing or differ from the manifest, plus
+    ``manifest.json`` when the manifest does not match its own dataset hash (or is not the shipped one)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,7 +106,9 @@ class Dataset:
             raise DatasetError(
                 f"no dataset at {self.root} (missing {MANIFEST}); build one with `skena-bench dataset build`"
             )
-        self.manifest: dict[str, Any] = json.loads(path.read_text())
+        raw = path.read_bytes()
+        self.manifest: dict[str, Any] = json.loads(raw)
+        self._manifest_sha256 = hashlib.sha256(raw).hexdigest()
         version = str(self.manifest.get("version"))
         if version != DATASET_VERSION:
             raise DatasetError(
@@ -100,7 +119,7 @@ class Dataset:
 
     @property
     def version(self) -> str:
-        """``sor-procedural-v1``."""
+        """The versioned dataset name, e.g. ``sor-procedural-v2``."""
         return f"{self.manifest['name']}-v{self.manifest['version']}"
 
     @property
@@ -124,7 +143,8 @@ class Dataset:
 
         Regenerated scenes are kept in an on-disk cache (``$SKENA_BENCH_CACHE``, default
         ``~/.cache/skena-bench``) so worker processes load them instead of generating each again;
-        a cached file is used only when its content hash matches the manifest.
+        a cached file is used only when its content hash matches the manifest. Scenes are canonical
+        (``skena_bench.scenes.types``), so a cached and a regenerated scene give the same grid, byte for byte.
         """
         if scene_id not in self._scenes:
             entry = self.manifest["scenes"].get(scene_id)
@@ -141,14 +161,51 @@ class Dataset:
             self._scenes[scene_id] = scene
         return self._scenes[scene_id]
 
-    def verify(self) -> list[str]:
-        """Check every file's sha256 and the dataset hash; the list of files checked.
+    def check_split(self, name: str) -> SplitCheck:
+        """The hash of the files split ``name`` reads, as they are on disk, and which of them were modified.
 
-        Raises ``DatasetError`` naming the first file that is missing or differs.
+        A val split reads its episode list and its sketch PNGs; ``train`` only its materialised episode
+        list, if any. Modified or missing files never raise (the caller decides whether to refuse them
+        or to mark its results not comparable); a split the dataset lacks raises ``DatasetError``.
         """
+        try:
+            episodes = len(self.split(name))
+        except ValueError as err:
+            raise DatasetError(str(err)) from None
+        files = self.manifest["files"]
+        episode_file = self.manifest["episode_files"].get(episode_group(name))
+        rels = [episode_file] if episode_file is not None else []
+        if split_style(name) is not None:
+            rels += [rel for rel in files if rel.startswith(f"sketches/{name}/")]
+        h = hashlib.sha256()
+        modified = []
+        for rel in sorted(rels):
+            path = self.root / rel
+            actual = sha256_file(path) if path.is_file() else MISSING
+            h.update(f"{rel}:{actual}\n".encode())
+            if actual != files.get(rel):
+                modified.append(rel)
+        if self._manifest_problem() is not None:
+            modified.append(MANIFEST)
+        return SplitCheck(split_hash=h.hexdigest(), episodes=episodes, modified=tuple(sorted(modified)))
+
+    def _manifest_problem(self) -> str | None:
+        """Why the loaded manifest cannot be trusted, or None when it can."""
+        if self.root.resolve() == EMBEDDED_ROOT and self._manifest_sha256 != EMBEDDED_MANIFEST_SHA256:
+            return f"checksum mismatch for {self.root / MANIFEST}: not the manifest this release ships"
+        if dataset_hash(self.manifest) != self.hash:
+            return f"{self.root / MANIFEST}: dataset_hash does not match its file list"
+        return None
+
+    def verify(self) -> list[str]:
+        """Check the manifest, every file's sha256 and the dataset hash; the list of files checked.
+
+        Raises ``DatasetError`` naming the manifest or the first file that is missing or differs.
+        """
+        problem = self._manifest_problem()
+        if problem is not None:
+            raise DatasetError(problem)
         checked = []
-        if self.root.resolve() == EMBEDDED_ROOT and sha256_file(self.root / MANIFEST) != EMBEDDED_MANIFEST_SHA256:
-            raise DatasetError(f"checksum mismatch for {self.root / MANIFEST}: not the manifest this release ships")
         for rel, expected in sorted(self.manifest["files"].items()):
             path = self.root / rel
             if not path.is_file():
@@ -157,8 +214,6 @@ class Dataset:
             if actual != expected:
                 raise DatasetError(f"checksum mismatch for {path}: sha256 {actual}, manifest says {expected}")
             checked.append(rel)
-        if dataset_hash(self.manifest) != self.hash:
-            raise DatasetError(f"{self.root / MANIFEST}: dataset_hash does not match its file list")
         return checked
 
 

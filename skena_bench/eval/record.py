@@ -24,7 +24,7 @@ class EpisodeRecorder:
     def __call__(self, env: SkeNaEnv, record: dict[str, Any], depth_frames: list[np.ndarray]) -> None:
         name = file_stem(record["episode_id"])
         layout = env.topdown(self.size)
-        sketch = cv2.resize(env._sketch_obs["sketch"], (self.size, self.size), interpolation=cv2.INTER_AREA)
+        sketch = cv2.resize(env.sketch_observation["sketch"], (self.size, self.size), interpolation=cv2.INTER_AREA)
         panel = np.concatenate([layout, np.full((self.size, 8, 3), 255, np.uint8), sketch], axis=1)
         banner = np.full((40, panel.shape[1], 3), 255, np.uint8)
         verdict = "SUCCESS" if record["success"] else ("ERROR" if record["error"] else "failure")

@@ -2,7 +2,9 @@
 
 ``schema_version`` sits at the top of every file. A file from a newer skena-bench is
 refused (upgrade to read it); older ones are migrated step by step to the current
-version before they are validated.
+version before they are validated. Validation never takes a file's word: after the
+JSON Schema it replays the metric formulas on every episode record and recomputes the
+aggregates from the records, refusing any claim the records do not give.
 """
 
 from __future__ import annotations
@@ -10,30 +12,39 @@ from __future__ import annotations
 import copy
 import json
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from functools import cache
 from pathlib import Path
 from typing import Any, TypedDict
 
 import jsonschema
 
-SCHEMA_VERSION = 1
+from skena_bench import metrics
+
+SCHEMA_VERSION = 2
 SCHEMA_FILE = Path(__file__).with_name("results.schema.json")
+LEGACY_ROLLOUT_KIND = "skena-bench rollout"
+"""``kind`` of the pre-release rollout files (no ``schema_version``; migrated as version 0)."""
+METRIC_TOLERANCE = 1e-6
+"""Absolute tolerance between a recorded metric and the formula, or a claimed aggregate and the records."""
+AGGREGATE_REL_TOLERANCE = 1e-9
+"""Relative tolerance between a claimed aggregate and the one the records give."""
 
 
 class Stat(TypedDict):
-    mean: float  # mean over episodes (SR, SPL, SoftSPL in percent; DTG, path length in metres)
+    mean: float  # mean over episodes (SR, SPL, SoftSPL, SoftSPL-paper in percent; DTG, path length in metres)
     ci95: float | None  # half-width of the 95 % Student-t confidence interval; None for one episode
 
 
 class EpisodeRecord(TypedDict):
-    episode_id: str  # unique within the split
-    index: int  # position in the split's fixed order
+    episode_id: str  # unique within the split (and within the file)
+    index: int  # position in the split's fixed order, unique within the file
     scene_id: str  # scene the episode plays in
     seed: int  # seed handed to the agent for this episode
-    success: float  # 1.0 when STOP was called within the success distance, else 0.0
-    spl: float  # success weighted by path length
-    soft_spl: float  # progress weighted by path length
+    success: float  # 1.0 when STOP was called within the success distance and no error ended it, else 0.0
+    spl: float  # success weighted by path length (metrics.spl)
+    soft_spl: float  # progress weighted by path length (metrics.soft_spl, Habitat's)
+    soft_spl_paper: float  # as soft_spl, but a success counts as full progress (metrics.soft_spl_paper)
     dtg: float  # geodesic distance to the goal at the end, metres
     geodesic_distance: float  # start-goal geodesic distance d0, metres
     path_length: float  # metres actually walked
@@ -42,15 +53,16 @@ class EpisodeRecord(TypedDict):
     called_stop: bool  # whether the agent called STOP
     success_at: dict[str, float]  # success at each threshold, keyed by metres ("0.5", "1", "2", "3")
     wall_time: float  # seconds the episode took
-    error: str | None  # the agent's exception, when it raised (the episode counts as a failure)
+    error: str | None  # why the episode ended early: the agent's exception, "Timeout: ..." or "WorkerDied: ..."
 
 
 class Aggregates(TypedDict):
     episodes: int  # number of episode records
-    errors: int  # episodes that ended in an agent error
+    errors: int  # episode records whose error is not None
     success: Stat  # SR, percent
     spl: Stat  # SPL, percent
     soft_spl: Stat  # SoftSPL, percent
+    soft_spl_paper: Stat  # SoftSPL as the paper's tables score it, percent
     dtg: Stat  # DTG, metres
     path_length: Stat  # metres
     steps: Stat  # actions
@@ -59,26 +71,58 @@ class Aggregates(TypedDict):
 
 
 class AgentBlock(TypedDict):
-    name: str  # the agent's name
+    name: str  # the agent's display name (not its identity: see the leaderboard)
     spec: str  # how it was looked up (registered name, module:Class or file.py:Class)
     version: str  # the agent's version string
     privileged: bool  # uses information beyond depth, sketch and odometry
     checkpoint: str | None  # checkpoint path, if any
     checkpoint_sha256: str | None  # sha256 of the checkpoint file
+    distribution: str | None  # installed distribution providing the agent's code; None for a loose file
+    distribution_version: str | None  # that distribution's version
+    source_sha256: str | None  # sha256 of the source file defining the agent class
+
+
+class _DatasetOptional(TypedDict, total=False):
+    modified_files: list[str]  # files that did not match the manifest; present when comparable is false
+
+
+class DatasetBlock(_DatasetOptional):
+    name: str  # dataset name, e.g. "sor-procedural"
+    version: str  # e.g. "sor-procedural-v2"
+    hash: str  # the manifest's dataset hash
+    split_hash: str | None  # sha256 of the split's files the run actually read; None in migrated files
+    split_episodes: int | None  # number of episodes in the split; None in migrated files
+    comparable: bool  # false when the run read data that did not match its manifest (--allow-modified-data)
+
+
+class _RunOptional(TypedDict, total=False):
+    episodes_requested: int  # the split's first N episodes were asked for
+    workers: int  # worker processes
+    renderer: str  # depth renderer
+    resolution: int  # camera width and height, pixels
+    resumed: bool  # whether the run continued a killed one
+    step_timeout: float | None  # seconds an agent may take for one action; None for no limit
+    episode_timeout: float | None  # seconds one episode may take; None for no limit
+    allow_modified_data: bool  # whether data not matching the manifest was allowed
+    migrated_from: int  # schema_version the file was migrated from (pre-release files)
+
+
+class RunBlock(_RunOptional):
+    seed: int  # base seed of the run
 
 
 class ResultsFile(TypedDict):
     schema_version: int  # version of this layout
     benchmark: dict[str, str]  # {"name": "skena-bench", "version": ...}
     task: dict[str, Any]  # {"version": "1", "config": full TaskConfig}
-    dataset: dict[str, str]  # {"name", "version", "hash"}
+    dataset: DatasetBlock  # what data was evaluated on
     split: str  # the split evaluated
     agent: AgentBlock  # who was evaluated
-    run: dict[str, Any]  # seed, episodes requested, workers, renderer, resolution, resumed
+    run: RunBlock  # how the run was made
     environment: dict[str, Any]  # python, platform, package versions, git commit
     start_time: str  # ISO 8601, UTC
     end_time: str  # ISO 8601, UTC
-    aggregates: Aggregates  # means and CIs over the episodes
+    aggregates: Aggregates  # means and CIs over the episodes; must equal metrics.aggregate(episodes)
     episodes: list[EpisodeRecord]  # one record per episode, in split order
 
 
@@ -108,7 +152,26 @@ def _migrate_0_to_1(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {0: _migrate_0_to_1}
+def _migrate_1_to_2(data: dict[str, Any]) -> dict[str, Any]:
+    """Version 1 to 2: soft_spl_paper per episode and in the aggregates, agent provenance, split identity."""
+    out = copy.deepcopy(data)
+    out["schema_version"] = 2
+    for key in ("distribution", "distribution_version", "source_sha256"):
+        out["agent"].setdefault(key, None)  # version-1 files from the work-in-progress runner already carry them
+    out["dataset"].setdefault("split_hash", None)
+    out["dataset"].setdefault("split_episodes", None)
+    out["dataset"].setdefault("comparable", True)
+    for record in out["episodes"]:
+        record["soft_spl_paper"] = metrics.soft_spl_paper(
+            record["success"], record["geodesic_distance"], record["dtg"], record["path_length"]
+        )
+    # Only what version 1 lacked comes from the records: the file's own claims (errors included) are kept
+    # so that validate checks them; recomputing everything here would launder a tampered version-1 file.
+    out["aggregates"] = {**metrics.aggregate(out["episodes"]), **out["aggregates"]}
+    return out
+
+
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {0: _migrate_0_to_1, 1: _migrate_1_to_2}
 """``MIGRATIONS[v]`` turns a version-v file into a version-(v+1) file."""
 
 
@@ -118,22 +181,34 @@ def json_schema() -> dict[str, Any]:
     return json.loads(SCHEMA_FILE.read_text())
 
 
+def _clip(text: str, limit: int = 160) -> str:
+    """``text`` cut to ``limit`` characters: messages stay one readable line whatever a file holds."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 def _describe(error: jsonschema.ValidationError) -> str:
     where = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in error.absolute_path) or "(top level)"
-    if error.validator == "required":
-        return f"missing key at {where}: {error.message}"
-    if error.validator == "type":
-        return f"wrong type at {where}: {error.message}"
-    return f"invalid value at {where}: {error.message}"
+    kind = {"required": "missing key", "type": "wrong type"}.get(str(error.validator), "invalid value")
+    return f"{kind} at {_clip(where, 80)}: {_clip(error.message)}"
 
 
-def upgrade(data: dict[str, Any]) -> dict[str, Any]:
-    """``data`` migrated to the current schema version; refuses newer versions."""
+def _schema_version(data: dict[str, Any]) -> int:
+    """The file's schema version (0 for a legacy rollout file); SchemaError when it has none."""
+    if "schema_version" not in data:
+        if data.get("kind") == LEGACY_ROLLOUT_KIND:
+            return 0
+        raise SchemaError("no schema_version: not a skena-bench results file (write one with `skena-bench eval`)")
+    version = data["schema_version"]
+    if isinstance(version, bool) or not isinstance(version, int):
+        raise SchemaError(f"wrong type at .schema_version: {_clip(repr(version), 40)} is not an integer")
+    return version
+
+
+def upgrade(data: Any) -> dict[str, Any]:
+    """``data`` migrated to the current schema version; SchemaError for newer versions or unmigratable files."""
     if not isinstance(data, dict):
-        raise SchemaError("a results file must hold a JSON object")
-    version = data.get("schema_version", 0)
-    if not isinstance(version, int):
-        raise SchemaError(f"wrong type at .schema_version: {version!r} is not an integer")
+        raise SchemaError(f"a results file must hold a JSON object, not a JSON {type(data).__name__}")
+    version = _schema_version(data)
     if version > SCHEMA_VERSION:
         raise SchemaError(
             f"schema_version {version} is newer than this skena-bench understands ({SCHEMA_VERSION}); "
@@ -142,7 +217,14 @@ def upgrade(data: dict[str, Any]) -> dict[str, Any]:
     while version < SCHEMA_VERSION:
         if version not in MIGRATIONS:
             raise SchemaError(f"no migration from schema_version {version}")
-        data = MIGRATIONS[version](data)
+        try:
+            data = MIGRATIONS[version](data)
+        except KeyError as exc:
+            raise SchemaError(
+                f"cannot migrate from schema_version {version}: missing key {_clip(repr(exc.args[0]), 60)}"
+            ) from None
+        except (TypeError, ValueError, AttributeError) as exc:  # a wrong type anywhere the migration reads
+            raise SchemaError(f"cannot migrate from schema_version {version}: {_clip(str(exc))}") from None
         version += 1
     return data
 
@@ -159,8 +241,105 @@ def _non_finite(value: Any, where: str = "") -> str | None:
     return None
 
 
-def validate(data: dict[str, Any]) -> ResultsFile:
-    """The file's content, migrated and checked against the schema; SchemaError saying what is wrong."""
+def _thresholds(config: Mapping[str, Any], first: EpisodeRecord) -> dict[str, float]:
+    """The task's success_at thresholds, keyed as the records key them (the first record's when not configured)."""
+    if "success_thresholds" in config:
+        return {f"{t:g}": float(t) for t in config["success_thresholds"]}
+    try:
+        return {key: float(key) for key in first["success_at"]}
+    except ValueError:
+        raise SchemaError(
+            f"invalid value at .episodes[0].success_at: keys {_clip(repr(sorted(first['success_at'])), 80)} "
+            "are not distances in metres"
+        ) from None
+
+
+def _earned(record: EpisodeRecord, threshold: float) -> float:
+    """The success the record's own facts give at ``threshold``: STOP within it and no error."""
+    return metrics.success(record["called_stop"], record["dtg"], threshold) if record["error"] is None else 0.0
+
+
+def _record_problem(record: EpisodeRecord, success_distance: float, thresholds: dict[str, float]) -> str | None:
+    """What in one record disagrees with the metric formulas; None when it agrees."""
+    facts = f"called_stop={record['called_stop']}, dtg={record['dtg']!r}, error={record['error'] is not None}"
+    earned = _earned(record, success_distance)
+    if record["success"] != earned:
+        return f"success is {record['success']!r} but {facts} give {earned!r} at {success_distance!r} m"
+    if set(record["success_at"]) != set(thresholds):
+        return f"success_at has thresholds {sorted(record['success_at'])}; the task's are {sorted(thresholds)}"
+    for key, threshold in thresholds.items():
+        claimed, earned = record["success_at"][key], _earned(record, threshold)
+        if claimed != earned:
+            return f"success_at[{key!r}] is {claimed!r} but {facts} give {earned!r}"
+    s, d0, dt, walked = record["success"], record["geodesic_distance"], record["dtg"], record["path_length"]
+    formulas = {
+        "spl": metrics.spl(s, d0, walked),
+        "soft_spl": metrics.soft_spl(d0, dt, walked),
+        "soft_spl_paper": metrics.soft_spl_paper(s, d0, dt, walked),
+    }
+    for key, expected in formulas.items():
+        if not math.isclose(record[key], expected, rel_tol=0.0, abs_tol=METRIC_TOLERANCE):
+            return f"{key} is {record[key]!r} but the metric formula gives {expected!r}"
+    return None
+
+
+def _check_records(data: ResultsFile) -> None:
+    """Every record agrees with the metric formulas; episode ids and indices are unique. SchemaError otherwise."""
+    config = data["task"]["config"]
+    records = data["episodes"]
+    success_distance = float(config.get("success_distance", 1.0))
+    thresholds = _thresholds(config, records[0])
+    first_of: dict[tuple[str, object], int] = {}
+    for i, record in enumerate(records):
+        where = f"episodes[{i}] (episode_id {_clip(repr(record['episode_id']), 60)})"
+        for key in ("episode_id", "index"):
+            seen = first_of.setdefault((key, record[key]), i)
+            if seen != i:
+                raise SchemaError(f"{where}: {key} {_clip(repr(record[key]), 60)} repeats episodes[{seen}]")
+        problem = _record_problem(record, success_distance, thresholds)
+        if problem:
+            raise SchemaError(f"{where}: {problem}")
+
+
+def _path(where: str, key: str) -> str:
+    """``where.key``, or ``where['key']`` for keys such as "0.5" that a dotted path would misread."""
+    return f"{where}.{key}" if key.isidentifier() else f"{where}[{key!r}]"
+
+
+def _claim_problem(claimed: Any, truth: Any, where: str) -> str | None:
+    """The first place a claimed aggregate differs from the one the records give; None when they agree."""
+    if isinstance(truth, dict):
+        for key in [*truth, *(k for k in claimed if k not in truth)]:  # in the records' order: means before CIs
+            if key not in truth:
+                return f"{_path(where, key)} is claimed but is no aggregate of the episode records"
+            if key not in claimed:
+                return f"{_path(where, key)} is missing; the episode records give {truth[key]!r}"
+            problem = _claim_problem(claimed[key], truth[key], _path(where, key))
+            if problem:
+                return problem
+        return None
+    agrees = (claimed is None and truth is None) or (
+        claimed is not None
+        and truth is not None
+        and math.isclose(claimed, truth, rel_tol=AGGREGATE_REL_TOLERANCE, abs_tol=METRIC_TOLERANCE)
+    )
+    return None if agrees else f"{where} claims {claimed!r} but the episode records give {truth!r}"
+
+
+def recompute_aggregates(records: list[EpisodeRecord]) -> Aggregates:
+    """The aggregates the episode records give: ``metrics.aggregate`` plus the count of records with an error."""
+    truth = metrics.aggregate(records)
+    truth["errors"] = sum(1 for r in records if r["error"] is not None)
+    return truth  # type: ignore[return-value]
+
+
+def validate(data: Any) -> ResultsFile:
+    """The file's content, migrated and checked; SchemaError naming the key or episode that is wrong.
+
+    Checks, in order: the JSON Schema; no NaN or infinity; every episode record against the metric
+    formulas (with the task's success distance and thresholds) and unique episode ids and indices;
+    the claimed aggregates against those the records give.
+    """
     data = upgrade(data)
     errors = sorted(jsonschema.Draft202012Validator(json_schema()).iter_errors(data), key=lambda e: list(e.path))
     if errors:
@@ -168,18 +347,26 @@ def validate(data: dict[str, Any]) -> ResultsFile:
         raise SchemaError(_describe(errors[0]) + more)
     where = _non_finite(data)
     if where:
-        raise SchemaError(f"invalid value at {where}: NaN or infinity is not a valid metric")
+        raise SchemaError(f"invalid value at {_clip(where, 80)}: NaN or infinity is not a valid metric")
+    _check_records(data)
+    problem = _claim_problem(data["aggregates"], recompute_aggregates(data["episodes"]), "aggregates")
+    if problem:
+        raise SchemaError(problem)
     return data  # type: ignore[return-value]
 
 
 def load_results(path: str | Path) -> ResultsFile:
-    """Read, migrate and validate a results file."""
+    """Read, migrate and validate a results file; SchemaError (one line, naming the file) for anything else."""
     path = Path(path)
     try:
-        data = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise SchemaError(f"{path} is not valid JSON: {exc}") from exc
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise SchemaError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    except (ValueError, RecursionError) as exc:  # bad JSON, not UTF-8, absurdly long integers or nesting
+        raise SchemaError(f"{path} is not valid JSON: {_clip(str(exc) or type(exc).__name__)}") from None
     try:
         return validate(data)
     except SchemaError as exc:
         raise SchemaError(f"{path}: {exc}") from None
+    except RecursionError:
+        raise SchemaError(f"{path}: nested too deeply to be a results file") from None

@@ -378,10 +378,14 @@ def _subtract(lo: float, hi: float, holes: list[tuple[float, float]]) -> list[tu
     return [(a, b) for a, b in pieces if b - a > 1e-6]
 
 
-def _wall_boxes(rects, doors: list[_Door], colors: list[Color], height: float, t: float) -> list[Box]:
-    """Half-thickness wall boxes on each room's side of its edges, and grey outer halves outside."""
+Footprint = tuple[float, float, float, float]
+"""(x0, y0, x1, y1) of a box seen from above, metres."""
+
+
+def _wall_footprints(rects, doors: list[_Door], colors: list[Color], t: float) -> list[tuple[Footprint, Color]]:
+    """Half-thickness wall pieces on each room's side of its edges, and grey outer halves outside."""
     half = t / 2
-    boxes: list[Box] = []
+    pieces_out: list[tuple[Footprint, Color]] = []
     holes: dict[tuple[str, float], list[tuple[float, float]]] = {}
     for d in doors:
         holes.setdefault((d.axis, round(d.coord, 6)), []).append((d.lo, d.hi))
@@ -408,11 +412,9 @@ def _wall_boxes(rects, doors: list[_Door], colors: list[Color], height: float, t
                 for p0, p1 in pieces:
                     if not inward:
                         p0, p1 = p0 - half, p1 + half
-                    if axis == "x":
-                        boxes.append(Box(n0, p0, 0.0, n1, p1, height, color=color, label="wall"))
-                    else:
-                        boxes.append(Box(p0, n0, 0.0, p1, n1, height, color=color, label="wall"))
-    return boxes
+                    footprint = (n0, p0, n1, p1) if axis == "x" else (p0, n0, p1, n1)
+                    pieces_out.append((footprint, color))
+    return pieces_out
 
 
 class _Furnisher:
@@ -421,7 +423,7 @@ class _Furnisher:
     CELL = 0.1
     RADIUS = 0.18 + 0.03
 
-    def __init__(self, rects: list[_Rect], walls: list[Box], doors: list[_Door]):
+    def __init__(self, rects: list[_Rect], walls: list[Footprint], doors: list[_Door]):
         self.rects, self.doors = rects, doors
         xs0, ys0 = min(r.x0 for r in rects), min(r.y0 for r in rects)
         xs1, ys1 = max(r.x1 for r in rects), max(r.y1 for r in rects)
@@ -430,8 +432,8 @@ class _Furnisher:
         self.blocked = np.ones(self.shape, dtype=bool)
         for r in rects:
             self.blocked[self._slices(r.x0, r.y0, r.x1, r.y1)] = False
-        for b in walls:
-            self._paint(b)
+        for footprint in walls:
+            self._paint(footprint)
         self.door_cells = [self._cell(*d.center) for d in doors]
         self.room_cells = [(self._slices(r.x0, r.y0, r.x1, r.y1), r.area / self.CELL**2) for r in rects]
         self.placed: list[Box] = []
@@ -446,8 +448,8 @@ class _Furnisher:
             slice(max(0, int(math.floor((x0 - self.x0) / c))), int(math.ceil((x1 - self.x0) / c))),
         )
 
-    def _paint(self, b: Box, grid: np.ndarray | None = None) -> None:
-        (self.blocked if grid is None else grid)[self._slices(b.x0, b.y0, b.x1, b.y1)] = True
+    def _paint(self, footprint: Footprint, grid: np.ndarray | None = None) -> None:
+        (self.blocked if grid is None else grid)[self._slices(*footprint)] = True
 
     def _traversable(self, grid: np.ndarray) -> bool:
         free = ndimage.distance_transform_edt(~grid) * self.CELL - self.CELL * 0.71 >= self.RADIUS
@@ -477,7 +479,7 @@ class _Furnisher:
             if b.x0 < other.x1 + 0.05 and b.x1 > other.x0 - 0.05 and b.y0 < other.y1 + 0.05 and b.y1 > other.y0 - 0.05:
                 return False
         trial = self.blocked.copy()
-        self._paint(b, trial)
+        self._paint((b.x0, b.y0, b.x1, b.y1), trial)
         if not self._traversable(trial):
             return False
         self.blocked = trial
@@ -485,7 +487,7 @@ class _Furnisher:
         return True
 
 
-def _furnish(rng, rects, types, walls, doors, cfg: ApartmentConfig) -> list[Box]:
+def _furnish(rng, rects, types, walls: list[Footprint], doors, cfg: ApartmentConfig) -> list[Box]:
     furnisher = _Furnisher(rects, walls, doors)
     inset = cfg.wall_thickness / 2 + 0.02
     for k in rng.permutation(len(rects)):
@@ -586,8 +588,12 @@ def _try_generate(rng: np.random.Generator, seed: int, cfg: ApartmentConfig) -> 
         doors.append(_Door((i, j), axis, coord, start, round(start + width, 6)))
     floor_colors, wall_colors = _room_colors(rng, types)
     height = round(_uniform(rng, cfg.wall_height), 2)
-    walls = _wall_boxes(rects, doors, wall_colors, height, cfg.wall_thickness)
-    furniture = _furnish(rng, rects, types, walls, doors, cfg)
+    pieces = _wall_footprints(rects, doors, wall_colors, cfg.wall_thickness)
+    walls = [Box(x0, y0, 0.0, x1, y1, height, color=color, label="wall") for (x0, y0, x1, y1), color in pieces]
+    # The furnisher plans on the unrounded footprints (Box rounds its corners to 1e-6): its coarse
+    # grid decided where furniture went in every scene of this GENERATOR_VERSION, and planning on
+    # the rounded walls would move furniture in some seeds (proc-00041) and change their hashes.
+    furniture = _furnish(rng, rects, types, [footprint for footprint, _ in pieces], doors, cfg)
     rooms = tuple(
         Room(
             id=k,

@@ -4,6 +4,10 @@ A scene is what every later stage reads: the PyBullet world builds its collision
 bodies from it, the navigability grid is rasterised from it, the sketch pipeline
 draws its rooms. Procedural apartments fill ``walls``/``obstacles`` with boxes;
 scenes imported from real scans carry ``meshes`` instead (or as well).
+
+Every coordinate, colour and height is rounded to 6 decimals when a Box, Room, Mesh
+or Scene is made, so a scene that was generated, loaded or read from the cache holds
+the same numbers as its file: the same content hash and the same grid, byte for byte.
 """
 
 from __future__ import annotations
@@ -25,8 +29,20 @@ SCENE_FORMAT_VERSION = 1
 
 
 def _r(value: float) -> float:
-    """Round for serialisation so hashes do not depend on the last float bit."""
+    """``value`` rounded to 6 decimals, the lattice every scene number lies on (``_r(_r(v)) == _r(v)``)."""
     return round(float(value), 6)
+
+
+def _rc(color: tuple[float, ...]) -> Color:
+    """An RGB colour on the 6-decimal lattice."""
+    r, g, b = (_r(c) for c in color)
+    return (r, g, b)
+
+
+def _snap(obj: object, **values: Any) -> None:
+    """Set fields of a frozen dataclass from ``__post_init__``."""
+    for name, value in values.items():
+        object.__setattr__(obj, name, value)
 
 
 @dataclass(frozen=True)
@@ -45,6 +61,10 @@ class Box:
     """What the block is ("wall", "bed", "wardrobe", ...)."""
 
     def __post_init__(self) -> None:
+        # Canonical at construction, so a generated box and its saved-and-loaded copy are the
+        # same numbers: the grid rasterises them with floor/ceil at cell edges, where float
+        # noise like 3.1000000000000005 against 3.1 moves a whole row of cells.
+        _snap(self, **{k: _r(getattr(self, k)) for k in ("x0", "y0", "z0", "x1", "y1", "z1")}, color=_rc(self.color))
         if not (self.x1 > self.x0 and self.y1 > self.y0 and self.z1 > self.z0):
             raise ValueError(f"degenerate box {self}: every max corner must exceed its min corner")
 
@@ -61,9 +81,9 @@ class Box:
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
         return {
-            "min": [_r(self.x0), _r(self.y0), _r(self.z0)],
-            "max": [_r(self.x1), _r(self.y1), _r(self.z1)],
-            "color": [_r(c) for c in self.color],
+            "min": [self.x0, self.y0, self.z0],
+            "max": [self.x1, self.y1, self.z1],
+            "color": list(self.color),
             "label": self.label,
         }
 
@@ -83,6 +103,16 @@ class Room:
     floor_color: Color = (0.6, 0.55, 0.5)
     wall_color: Color = (0.85, 0.85, 0.8)
 
+    def __post_init__(self) -> None:
+        # Canonical for the same reason as Box: the room raster must not depend on how the scene was obtained.
+        _snap(
+            self,
+            id=int(self.id),
+            polygon=tuple((_r(x), _r(y)) for x, y in self.polygon),
+            floor_color=_rc(self.floor_color),
+            wall_color=_rc(self.wall_color),
+        )
+
     @property
     def area(self) -> float:
         """Floor area, m^2 (shoelace formula)."""
@@ -95,9 +125,9 @@ class Room:
         return {
             "id": self.id,
             "type": self.type,
-            "polygon": [[_r(x), _r(y)] for x, y in self.polygon],
-            "floor_color": [_r(c) for c in self.floor_color],
-            "wall_color": [_r(c) for c in self.wall_color],
+            "polygon": [list(p) for p in self.polygon],
+            "floor_color": list(self.floor_color),
+            "wall_color": list(self.wall_color),
         }
 
     @classmethod
@@ -130,22 +160,22 @@ class Mesh:
             raise ValueError(f"mesh needs (N,3) vertices and (M,3) faces, got {v.shape} and {f.shape}")
         if f.size and (f.min() < 0 or f.max() >= len(v)):
             raise ValueError("mesh faces index vertices that do not exist")
-        object.__setattr__(self, "vertices", v)
-        object.__setattr__(self, "faces", f)
+        # Vertices on the 6-decimal lattice, as serialised, so loaded and generated meshes rasterise alike.
+        _snap(self, vertices=np.round(v, 6), faces=f, color=_rc(self.color))
 
     def digest(self) -> str:
-        """sha256 of the rounded geometry, independent of float noise below 1e-6."""
+        """sha256 of the (already rounded) geometry."""
         h = hashlib.sha256()
-        h.update(np.round(self.vertices, 6).astype("<f8").tobytes())
+        h.update(self.vertices.astype("<f8").tobytes())
         h.update(self.faces.astype("<i8").tobytes())
         return h.hexdigest()
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict (arrays as nested lists)."""
         return {
-            "vertices": np.round(self.vertices, 6).tolist(),
+            "vertices": self.vertices.tolist(),
             "faces": self.faces.tolist(),
-            "color": [_r(c) for c in self.color],
+            "color": list(self.color),
             "label": self.label,
         }
 
@@ -175,6 +205,10 @@ class Scene:
     source: dict[str, Any] = field(default_factory=dict)
     """Where the scene came from, e.g. ``{"generator": "procedural", "seed": 17}``."""
     _cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        # Boxes, rooms and meshes snap themselves; the scene's own numbers follow the same lattice.
+        _snap(self, ceiling_height=_r(self.ceiling_height), ceiling_color=_rc(self.ceiling_color))
 
     @property
     def is_extruded(self) -> bool:
@@ -229,8 +263,8 @@ class Scene:
             "obstacles": [b.to_dict() for b in self.obstacles],
             "rooms": [r.to_dict() for r in self.rooms],
             "meshes": [m.to_dict() for m in self.meshes],
-            "ceiling_height": _r(self.ceiling_height),
-            "ceiling_color": [_r(c) for c in self.ceiling_color],
+            "ceiling_height": self.ceiling_height,
+            "ceiling_color": list(self.ceiling_color),
             "source": self.source,
         }
 

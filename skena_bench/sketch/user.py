@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -76,15 +77,60 @@ def find_markers(image: np.ndarray) -> FoundMarkers:
     )
 
 
+MAX_PIXELS = 400_000_000
+"""Larger images are refused: no scan of a drawing needs more, and decoding one would take gigabytes."""
+WORK_SIZE = 1024
+"""Markers are found on the drawing downscaled to at most this many pixels a side."""
+
+
+def read_drawing(path: str | Path, max_side: int = WORK_SIZE) -> np.ndarray:
+    """A drawing as RGB uint8 on white paper (transparency filled white), downscaled to at most ``max_side``.
+
+    JPEGs are decoded at a reduced scale directly; other formats are decoded once and reduced at
+    once, so a 10000 x 10000 scan never exists as more than one full-size 8-bit copy.
+    """
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    path = Path(path)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit is below
+            image = Image.open(path)
+            if image.width * image.height > MAX_PIXELS:
+                raise MarkerError(
+                    f"{path} is {image.width} x {image.height} pixels; scan or export the drawing at most "
+                    f"{MAX_PIXELS // 1_000_000} megapixels (1000-2000 pixels a side is plenty)"
+                )
+            image.draft("RGB", (max_side, max_side))
+            image.thumbnail((max_side, max_side), Image.Resampling.LANCZOS)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise MarkerError(f"cannot read {path} as an image ({exc}); give a PNG or JPEG file") from None
+    if image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info):
+        paper = Image.new("RGBA", image.size, (255, 255, 255, 255))
+        image = Image.alpha_composite(paper, image.convert("RGBA"))
+    return np.asarray(image.convert("RGB"), dtype=np.uint8)
+
+
 def import_user_sketch(
-    image_path: str | Path, store: str | Path, split: str, episode_id: str, heading_degrees: float | None = None
+    image_path: str | Path,
+    store: str | Path,
+    split: str,
+    episode_id: str,
+    heading_degrees: float | None = None,
+    size: int = 256,
+    keep_original: bool = False,
 ) -> Path:
-    """Store a person's sketch for an episode (image squared onto white paper, markers found); the JSON path."""
+    """Store a person's sketch for an episode: squared onto white paper, markers found, ``size`` pixels a side.
+
+    ``size`` is the sketch size the env shows (its default, 256); with ``keep_original`` the file
+    as given is copied beside the stored sketch. Returns the path of the stored metadata.
+    """
+    if not 16 <= size <= 1024:
+        raise ValueError(f"size={size} must lie in 16..1024, like the env's sketch_size")
     path = Path(image_path)
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise MarkerError(f"cannot read {path} as an image; give a PNG or JPEG file")
-    rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+    rgb = read_drawing(path)
     h, w = rgb.shape[:2]
     side = max(h, w)
     square = np.full((side, side, 3), 255, dtype=np.uint8)
@@ -96,7 +142,8 @@ def import_user_sketch(
     out = Path(store) / split
     out.mkdir(parents=True, exist_ok=True)
     safe = file_stem(episode_id)
-    cv2.imwrite(str(out / f"{safe}.png"), cv2.cvtColor(square, cv2.COLOR_RGB2BGR))
+    stored = cv2.resize(square, (size, size), interpolation=cv2.INTER_AREA if side > size else cv2.INTER_CUBIC)
+    cv2.imwrite(str(out / f"{safe}.png"), cv2.cvtColor(stored, cv2.COLOR_RGB2BGR))
     meta = {
         "episode_id": episode_id,
         "source": str(path),
@@ -105,6 +152,10 @@ def import_user_sketch(
         "sketch_goal": [float(v) for v in markers.goal],
         "sketch_heading": float(heading),
     }
+    if keep_original:
+        original = out / f"{safe}.original{path.suffix.lower()}"
+        shutil.copyfile(path, original)
+        meta["original_file"] = original.name
     meta_path = out / f"{safe}.json"
     meta_path.write_text(json.dumps(meta, indent=1) + "\n")
     return meta_path
