@@ -188,15 +188,21 @@ def load_agent_class(spec: str) -> type:
     return _load_target(agents[spec])
 
 
-def _provenance(cls: type) -> tuple[str | None, str | None, str | None]:
-    """(distribution, its version, sha256 of the defining source file) of an agent class."""
+def _provenance(spec: str, cls: type) -> tuple[str | None, str | None, str | None]:
+    """(distribution, its version, sha256 of the defining source file) of an agent class.
+
+    A registered name's distribution is the one that registered it; for ``module:Class`` it is the
+    distribution that installed the top-level package (None for a loose file or an uninstalled module).
+    """
     try:
         source = inspect.getsourcefile(cls)
     except TypeError:
         source = None
     digest = sha256_file(Path(source)) if source and Path(source).is_file() else None
-    top = cls.__module__.partition(".")[0]
-    dists = sorted(set(packages_distributions().get(top) or ()))
+    registered = _entry_points().get(spec, []) if ":" not in spec else []
+    dists = sorted({ep.dist.name for ep in registered if ep.dist is not None})
+    if not dists:
+        dists = sorted(set(packages_distributions().get(cls.__module__.partition(".")[0]) or ()))
     if len(dists) != 1:
         return None, None, digest
     return dists[0], version(dists[0]), digest
@@ -211,7 +217,7 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
     if not isinstance(agent, Agent):
         raise TypeError(f"{spec} is not an agent: it needs reset(start) and act(observation) methods")
     ckpt = checkpoint or getattr(agent, "checkpoint", None)
-    distribution, distribution_version, source_sha256 = _provenance(cls)
+    distribution, distribution_version, source_sha256 = _provenance(spec, cls)
     info = AgentInfo(
         name=str(getattr(agent, "name", spec.rpartition(":")[2] or spec)),
         spec=spec,

@@ -139,7 +139,7 @@ def format_table(agg: Mapping[str, Any]) -> str:
         ("SR", cell(agg["success"], " %")),
         ("SPL", cell(agg["spl"], " %")),
         ("SoftSPL", cell(agg["soft_spl"], " %")),
-        ("SoftSPL (paper)", cell(agg["soft_spl_paper"], " %")),
+        ("SoftSPL-paper", cell(agg["soft_spl_paper"], " %")),
         ("DTG", cell(agg["dtg"], " m")),
         ("episodes", str(agg["episodes"])),
     ]

@@ -83,3 +83,20 @@ def make_episode(scene: Scene, start: tuple[float, float], heading: float, goal:
         euclidean_distance=math.dist(start, goal),
         rooms=tuple(sorted({grid.room_at(*start), grid.room_at(*goal)})),
     )
+
+
+def evaluate(tmp_path, name: str = "r.json", **kwargs):
+    """The runner's results for ``EvalConfig(**kwargs)`` on val_unseen_high at 32 px, written to ``tmp_path/name``."""
+    from skena_bench.eval.runner import EvalConfig, run_eval
+
+    config = EvalConfig(**{"split": "val_unseen_high", "out": str(tmp_path / name), "resolution": 32, **kwargs})
+    return run_eval(config, progress=False)[0]
+
+
+def write_agent(tmp_path, body: str, name: str = "agent.py"):
+    """An agent file written from ``body`` (dedented); its path."""
+    import textwrap
+
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(body))
+    return path

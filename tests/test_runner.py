@@ -1,33 +1,24 @@
-"""The runner, agent plugins, results schema and leaderboard, as a user meets them."""
+"""The runner and agent plugins, as a user meets them."""
 
+import hashlib
 import os
 import signal
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
 import pytest
 import tomllib
 
+import skena_bench
 from skena_bench.agents import AgentNotFound, load_agent_class, make_agent, registered_agents
 from skena_bench.cli import main
 from skena_bench.eval.runner import EvalConfig, RunError, run_eval, sidecar_path
+from tests.conftest import evaluate, write_agent
 
 REPO = Path(__file__).resolve().parent.parent
 FAST = {"resolution": 32}
-
-
-def evaluate(tmp_path, name="r.json", **kwargs):
-    config = EvalConfig(**{"split": "val_unseen_high", "out": str(tmp_path / name), **FAST, **kwargs})
-    return run_eval(config, progress=False)[0]
-
-
-def write_agent(tmp_path, body: str, name="my_agent.py") -> Path:
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(body))
-    return path
 
 
 # --- registry ------------------------------------------------------------------------------
@@ -39,6 +30,9 @@ def test_baselines_are_registered_entry_points():
     assert agents["oracle"] == "baselines.oracle:OracleAgent"
     _, info = make_agent("oracle")
     assert info.privileged and info.name == "oracle"
+    # what the runner measures itself, which a results file cannot fake by a name: the code's origin and bytes
+    assert info.distribution == "skena-bench" and info.distribution_version == skena_bench.__version__
+    assert info.source_sha256 == hashlib.sha256((REPO / "baselines" / "oracle.py").read_bytes()).hexdigest()
 
 
 def test_lookup_is_lazy():
@@ -83,6 +77,7 @@ def test_plugin_package_is_found_by_name_and_evaluated(tmp_path, monkeypatch):
     assert registered_agents()["wall-follower"] == "skena_agent_example:WallFollower"
     results = evaluate(tmp_path, agent="wall-follower", episodes=2)
     assert results["agent"]["name"] == "wall-follower" and results["agent"]["version"] == "0.1.0"
+    assert results["agent"]["distribution"] == "skena-agent-example"
     assert results["aggregates"]["episodes"] == 2 and results["aggregates"]["errors"] == 0
 
 

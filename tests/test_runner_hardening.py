@@ -7,7 +7,6 @@ import signal
 import stat
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -17,20 +16,10 @@ import pytest
 from skena_bench.cli import main
 from skena_bench.dataset.store import EMBEDDED_ROOT
 from skena_bench.eval.runner import EvalConfig, RunError, lock_path, read_sidecar, run_eval, sidecar_path
+from tests.conftest import evaluate, write_agent
 
 FAST = {"resolution": 32}
 SPLIT = "val_unseen_high"
-
-
-def evaluate(tmp_path, name="r.json", **kwargs):
-    config = EvalConfig(**{"split": SPLIT, "out": str(tmp_path / name), **FAST, **kwargs})
-    return run_eval(config, progress=False)[0]
-
-
-def write_agent(tmp_path, body: str, name="agent.py") -> Path:
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(body))
-    return path
 
 
 def episode_agent(tmp_path, misbehaviour: str, on_episode: int = 1, name="agent.py") -> str:
