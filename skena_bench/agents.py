@@ -9,7 +9,6 @@ until an agent is looked up.
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 import importlib
 import importlib.util
@@ -22,8 +21,8 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from skena_bench.config import TaskConfig
-from skena_bench.dataset.episode import Episode
-from skena_bench.dataset.store import sha256_file
+from skena_bench.core import Episode, sha256_file
+from skena_bench.errors import UserError, did_you_mean
 
 ENTRY_POINT_GROUP = "skena_bench.agents"
 
@@ -101,8 +100,16 @@ class AgentInfo:
         }
 
 
-class AgentNotFound(ValueError):
+class AgentNotFound(UserError, ValueError):
     """No agent matches the name or path."""
+
+
+class CheckpointNotFound(UserError, FileNotFoundError):
+    """The checkpoint given to an agent is not a file."""
+
+
+class NotAnAgent(UserError, TypeError):
+    """The object found for a name lacks ``reset`` and ``act``."""
 
 
 def _entry_points() -> dict[str, list[Any]]:
@@ -179,8 +186,7 @@ def load_agent_class(spec: str) -> type:
         return _load_file(spec) if path_part.endswith(".py") else _load_target(spec)
     agents = registered_agents()
     if spec not in agents:
-        close = difflib.get_close_matches(spec, agents, n=3)
-        hint = f" Did you mean {', '.join(repr(c) for c in close)}?" if close else ""
+        hint = did_you_mean(spec, agents, n=3)
         raise AgentNotFound(
             f"unknown agent {spec!r}.{hint} Registered agents: {', '.join(agents) or 'none'}. "
             "You can also pass package.module:Class or path/to/file.py:Class."
@@ -212,10 +218,10 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
     """An agent instance for ``spec`` (given ``checkpoint=`` when one is passed) and its description."""
     cls = load_agent_class(spec)
     if checkpoint is not None and not Path(checkpoint).is_file():
-        raise FileNotFoundError(f"checkpoint {checkpoint} does not exist")
+        raise CheckpointNotFound(f"checkpoint {checkpoint} does not exist; give the path of a checkpoint file")
     agent = cls(checkpoint=checkpoint) if checkpoint is not None else cls()
     if not isinstance(agent, Agent):
-        raise TypeError(f"{spec} is not an agent: it needs reset(start) and act(observation) methods")
+        raise NotAnAgent(f"{spec} is not an agent: it needs reset(start) and act(observation) methods")
     ckpt = checkpoint or getattr(agent, "checkpoint", None)
     distribution, distribution_version, source_sha256 = _provenance(spec, cls)
     info = AgentInfo(

@@ -15,8 +15,8 @@ from typing import Any
 import numpy as np
 
 import skena_bench
+from skena_bench.core import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from skena_bench.env import SkeNaEnv
-from skena_bench.nav.expert import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 
 
 def _cpu_name() -> str:
@@ -40,15 +40,15 @@ def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "ti
     env = SkeNaEnv(resolution=resolution, renderer=renderer)
     rng = np.random.default_rng(seed)
     env.reset(seed=seed)
-    assert env._camera is not None
-    env._camera.render_raw(*env.position, env.yaw)  # compile / warm up outside the timing
+    assert env.renderer is not None
+    env.renderer.render_raw(*env.position, env.yaw)  # compile / warm up outside the timing
     step_time = render_time = 0.0
     for _ in range(steps):
         action = int(rng.choice([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT]))
         t0 = time.perf_counter()
         _, _, terminated, truncated, _ = env.step(action)
         t1 = time.perf_counter()
-        env._camera.render_raw(*env.position, env.yaw)
+        env.renderer.render_raw(*env.position, env.yaw)
         t2 = time.perf_counter()
         step_time += t1 - t0
         render_time += t2 - t1
@@ -71,8 +71,7 @@ def renderer_agreement(scenes: int = 20, poses: int = 25, seed: int = 0, resolut
     """Render the same random navigable poses with ``tiny`` and ``fast`` on procedural scenes; agreement stats."""
     from skena_bench.config import TaskConfig
     from skena_bench.scenes.procedural import generate_apartment
-    from skena_bench.sim.camera import Camera
-    from skena_bench.sim.fast_render import FastDepthCamera
+    from skena_bench.sim.renderer import make_renderer
     from skena_bench.sim.world import World
 
     camera = TaskConfig().with_resolution(resolution).camera
@@ -81,7 +80,7 @@ def renderer_agreement(scenes: int = 20, poses: int = 25, seed: int = 0, resolut
     for k in range(scenes):
         scene = generate_apartment(int(rng.integers(2**31)) if k else seed)
         world = World(scene)
-        tiny, fast = Camera(world.client, camera), FastDepthCamera(scene, camera)
+        tiny, fast = make_renderer("tiny", world, camera), make_renderer("fast", world, camera)
         grid = scene.navigability()
         cells = np.argwhere(grid.navigable)
         for _ in range(poses):

@@ -3,13 +3,18 @@
 from __future__ import annotations
 
 import argparse
+import ast
+import dataclasses
+import inspect
 import sys
+import textwrap
+import typing
 from collections.abc import Sequence
+from typing import Any
 
-from skena_bench.config import RENDERERS
+from skena_bench.errors import InvalidArgument, UserError
 from skena_bench.metrics import format_table
-
-RENDERER_HELP = "tiny (PyBullet CPU, the reference), fast (column ray caster, depth only), egl (PyBullet GPU)"
+from skena_bench.sim.renderer import RENDERER_NAMES, renderer_help
 
 EXAMPLES = {
     "eval": "example: skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --workers 2",
@@ -19,11 +24,49 @@ EXAMPLES = {
     "bench": "example: skena-bench bench --steps 300 --renderers tiny fast",
     "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2",
     "dataset stats": "example: skena-bench dataset stats --figure stats.png",
-    "dataset verify": "example: skena-bench dataset verify --data my-sor",
+    "dataset verify": "example: skena-bench dataset verify --data my-sor --deep",
     "ls splits": "example: skena-bench ls splits",
     "sketch show": "example: skena-bench sketch show --split val_unseen_high --episode 7 --out fig.png",
     "sketch import": "example: skena-bench sketch import --split val_seen_high --episode val_seen-00003 drawing.png",
 }
+
+
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (the string literal right after it), by field name."""
+    tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        documented = isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+        if documented and isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name):
+            docs[node.target.id] = " ".join(str(after.value.value).replace("``", "").split())
+    return docs
+
+
+def add_dataclass_options(parser: argparse.ArgumentParser, cls: type, **overrides: dict[str, Any]) -> None:
+    """One ``--option`` per field of the dataclass ``cls``: type, default and help from the field itself.
+
+    Fields without a default are required; ``bool`` fields are flags; ``X | None`` takes an X.
+    ``overrides[field]`` adds or replaces ``add_argument`` keywords (e.g. ``choices``).
+    """
+    hints = typing.get_type_hints(cls)
+    docs = field_docs(cls)
+    for f in dataclasses.fields(cls):
+        kind = hints[f.name]
+        options: dict[str, Any] = {"dest": f.name, "help": docs.get(f.name, "")}
+        if f.default is dataclasses.MISSING:
+            options["required"] = True
+        else:
+            options["default"] = f.default
+            if f.default is not None and kind is not bool:
+                options["help"] += f" (default: {f.default})"
+        if kind is bool:
+            options["action"] = "store_true"
+        else:
+            args = [a for a in typing.get_args(kind) if a is not type(None)]
+            options["type"] = args[0] if args else kind
+        options.update(overrides.get(f.name, {}))
+        parser.add_argument("--" + f.name.replace("_", "-"), **options)
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -48,7 +91,8 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _dataset_build(args: argparse.Namespace) -> int:
-    from skena_bench.dataset.build import DatasetConfig, build_dataset
+    from skena_bench.dataset.build import build_dataset
+    from skena_bench.dataset.generate import DatasetConfig
     from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION
 
     extra = {"seed": args.seed, "val_episodes": args.val_episodes}
@@ -61,7 +105,8 @@ def _dataset_build(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
     )
     print(f"wrote {manifest}")
-    from skena_bench.dataset.store import EMBEDDED_ROOT, sha256_file
+    from skena_bench.core import sha256_file
+    from skena_bench.dataset.store import EMBEDDED_ROOT
 
     if manifest.parent.resolve() == EMBEDDED_ROOT:
         print(f"this is the embedded dataset: set EMBEDDED_MANIFEST_SHA256 in skena_bench/dataset/store.py to "
@@ -84,8 +129,10 @@ def _dataset_verify(args: argparse.Namespace) -> int:
     from skena_bench.dataset.store import Dataset
 
     dataset = Dataset(args.data)
-    checked = dataset.verify()
+    checked = dataset.verify(deep=args.deep, progress=args.deep)
     print(f"{dataset.version} at {dataset.root}: {len(checked)} files match their sha256; dataset hash {dataset.hash}")
+    if args.deep:
+        print(f"{len(dataset.stored_episodes())} stored episodes keep every episode rule and the expert solves each")
     return 0
 
 
@@ -96,9 +143,9 @@ def _print_splits(data) -> int:
     print(f"{dataset.version} at {dataset.root}")
     print(f"{'split':<17} {'episodes':>9}  {'scenes':>6}  style")
     for name in dataset.split_names():
-        e = dataset.manifest["splits"][name]
-        note = "" if name != "train" or e.get("materialised") else " (generated on demand)"
-        print(f"{name:<17} {e['episodes']:>9}  {e['scenes']:>6}  {e['style']}{note}")
+        e = dataset.manifest.splits[name]
+        note = "" if name != "train" or e.materialised else " (generated on demand)"
+        print(f"{name:<17} {e.episodes:>9}  {e.scenes:>6}  {e.style}{note}")
     return 0
 
 
@@ -117,26 +164,7 @@ def _ls(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from skena_bench.eval.runner import EvalConfig, run_eval
 
-    config = EvalConfig(
-        agent=args.agent,
-        split=args.split,
-        episodes=args.episodes,
-        workers=args.workers,
-        seed=args.seed,
-        out=args.out,
-        resume=args.resume,
-        overwrite=args.overwrite,
-        renderer=args.renderer,
-        resolution=args.resolution,
-        checkpoint=args.checkpoint,
-        fail_fast=args.fail_fast,
-        record=args.record,
-        record_gif=args.record_gif,
-        data=args.data,
-        step_timeout=args.step_timeout or None,
-        episode_timeout=args.episode_timeout or None,
-        allow_modified_data=args.allow_modified_data,
-    )
+    config = EvalConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(EvalConfig)})
     results, path = run_eval(config, progress=not args.quiet)
     agent = results["agent"]
     print(f"\n{agent['name']} {agent['version']}{' (privileged)' if agent['privileged'] else ''} on {results['split']}"
@@ -161,7 +189,10 @@ def _validate(args: argparse.Namespace) -> int:
 def _leaderboard(args: argparse.Namespace) -> int:
     from skena_bench.eval.leaderboard import write_leaderboard
 
-    csv, md, board = write_leaderboard(args.paths, args.out)
+    try:
+        csv, md, board = write_leaderboard(args.paths, args.out)
+    except OSError as exc:  # a missing input or an unwritable --out
+        raise UserError(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
     print(md.read_text())
     print(f"wrote {csv} and {md} ({len(board)} rows)")
     return 0
@@ -178,7 +209,7 @@ def _find_episode(data, split: str, episode: str):
     else:
         matches = [e for e in episodes if e.episode_id == episode]
         if not matches:
-            raise ValueError(f"no episode {episode!r} in {split}; give an index 0..{len(episodes) - 1} or an id "
+            raise InvalidArgument(f"no episode {episode!r} in {split}; give an index 0..{len(episodes) - 1} or an id "
                              f"like {episodes[0].episode_id!r}")  # fmt: skip
         ep = matches[0]
     return dataset, ep
@@ -188,7 +219,7 @@ def _sketch_show(args: argparse.Namespace) -> int:
     from skena_bench.sketch.figure import pipeline_figure
 
     dataset, episode = _find_episode(args.data, args.split, args.episode)
-    seed = dataset.manifest["config"]["seed"]
+    seed = dataset.manifest.config.seed
     print(f"wrote {pipeline_figure(dataset.scene(episode.scene_id), episode, args.out, seed=seed)}")
     return 0
 
@@ -211,37 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     e = sub.add_parser("eval", help="evaluate an agent on a split and write the results file", epilog=EXAMPLES["eval"])
-    e.add_argument("--agent", required=True, help="registered name, package.module:Class or path/to/file.py:Class")
-    e.add_argument("--split", required=True, help="val_seen_low, val_seen_high, val_unseen_low or val_unseen_high")
-    e.add_argument("--episodes", type=int, help="the split's first N episodes in its fixed order (default: all)")
-    e.add_argument("--workers", type=int, default=1, help="worker processes")
-    e.add_argument("--seed", type=int, default=0, help="episode i gives the agent seed seed+i")
-    e.add_argument("--out", help="results file (default: results/<agent>_<split>.json)")
-    e.add_argument("--resume", action="store_true", help="continue a killed run from its sidecar log")
-    e.add_argument("--overwrite", action="store_true", help="replace an existing results file")
-    e.add_argument("--renderer", choices=RENDERERS, default="tiny", help=RENDERER_HELP)
-    e.add_argument("--resolution", type=int, default=128, help="depth resolution in pixels")
-    e.add_argument("--checkpoint", help="passed to the agent as checkpoint=")
-    e.add_argument("--fail-fast", action="store_true", help="stop at the first agent error")
-    e.add_argument("--record", help="directory for per-episode pictures (path over the layout beside the sketch)")
-    e.add_argument("--record-gif", action="store_true", help="with --record: also a GIF of the depth frames")
-    e.add_argument("--data", help="dataset directory (default: the dataset embedded in the package)")
-    e.add_argument(
-        "--step-timeout",
-        type=float,
-        default=30.0,
-        help="seconds one agent call may take before the episode is a timeout error (0: no limit)",
-    )
-    e.add_argument(
-        "--episode-timeout",
-        type=float,
-        default=600.0,
-        help="seconds one episode may take before it is a timeout error (0: no limit)",
-    )
-    e.add_argument(
-        "--allow-modified-data",
-        action="store_true",
-        help="run on data that differs from its manifest; the results are marked not comparable",
+    from skena_bench.eval.config import EvalConfig
+
+    add_dataclass_options(
+        e, EvalConfig, renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: tiny)"}
     )
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_eval)
@@ -261,7 +265,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--resolutions", type=int, nargs="+", default=[64, 128, 256], help="square image sizes")
     b.add_argument("--steps", type=int, default=300, help="steps timed per resolution")
     b.add_argument("--seed", type=int, default=0, help="seed of the benchmark episodes and actions")
-    b.add_argument("--renderers", nargs="+", choices=RENDERERS, default=["tiny", "fast"], help="renderers to time")
+    b.add_argument("--renderers", nargs="+", choices=RENDERER_NAMES, default=["tiny", "fast"], help="renderers to time")
     b.add_argument("--worker-episodes", type=int, default=400, help="episodes per runner scaling run (0: skip)")
     b.add_argument("--agreement-scenes", type=int, default=20, help="scenes for the fast-vs-tiny check (0: skip)")
     b.add_argument("--out", help="also write the numbers as JSON")
@@ -286,6 +290,7 @@ def build_parser() -> argparse.ArgumentParser:
     ds.set_defaults(func=_dataset_stats)
     dv = dsub.add_parser("verify", help="check every file against its sha256", epilog=EXAMPLES["dataset verify"])
     dv.add_argument("--data", help=data_help)
+    dv.add_argument("--deep", action="store_true", help="also check every stored episode's rules (about a minute)")
     dv.set_defaults(func=_dataset_verify)
 
     ls = sub.add_parser(
@@ -322,9 +327,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
-    except (ValueError, RuntimeError, OSError, TypeError) as exc:
+    except UserError as exc:  # anything else is a bug, and keeps its traceback
         print(f"skena-bench {args.command}: error: {exc}", file=sys.stderr)
-        return getattr(exc, "exit_code", 2)
+        return exc.exit_code
 
 
 if __name__ == "__main__":

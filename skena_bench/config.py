@@ -11,13 +11,11 @@ import dataclasses
 import json
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any
+
+from skena_bench.errors import InvalidArgument
 
 TASK_VERSION = "1"
-
-RendererName = Literal["tiny", "egl", "fast"]
-"""``tiny``: PyBullet's CPU TinyRenderer (the reference); ``egl``: PyBullet on a GPU; ``fast``: a ray caster."""
-RENDERERS = ("tiny", "egl", "fast")
 
 
 @dataclass(frozen=True)
@@ -56,11 +54,11 @@ class CameraConfig:
         for name in ("width", "image_height"):
             value = getattr(self, name)
             if not 32 <= value <= 640:
-                raise ValueError(f"camera {name}={value} is outside 32..640; pick a size in that range")
+                raise InvalidArgument(f"camera {name}={value} is outside 32..640; pick a size in that range")
         if not 0.0 < self.min_depth < self.max_depth:
-            raise ValueError(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
+            raise InvalidArgument(f"need 0 < min_depth < max_depth, got {self.min_depth}, {self.max_depth}")
         if not 1.0 <= self.hfov_degrees <= 170.0:
-            raise ValueError(f"hfov_degrees={self.hfov_degrees} must lie in 1..170")
+            raise InvalidArgument(f"hfov_degrees={self.hfov_degrees} must lie in 1..170")
 
     @property
     def vfov_degrees(self) -> float:
@@ -107,13 +105,13 @@ class TaskConfig:
 
     def __post_init__(self) -> None:
         if self.grid_cell > 0.05:
-            raise ValueError(f"grid_cell={self.grid_cell} m; SPEC requires cells of at most 0.05 m")
+            raise InvalidArgument(f"grid_cell={self.grid_cell} m; SPEC requires cells of at most 0.05 m")
         if 360.0 % self.turn_degrees:
-            raise ValueError(f"turn_degrees={self.turn_degrees} must divide 360 so headings repeat exactly")
+            raise InvalidArgument(f"turn_degrees={self.turn_degrees} must divide 360 so headings repeat exactly")
         if self.max_steps < 1:
-            raise ValueError("max_steps must be positive")
+            raise InvalidArgument("max_steps must be positive")
         if not 16 <= self.sketch_size <= 1024:
-            raise ValueError(f"sketch_size={self.sketch_size} must lie in 16..1024")
+            raise InvalidArgument(f"sketch_size={self.sketch_size} must lie in 16..1024")
 
     @property
     def turns_per_revolution(self) -> int:

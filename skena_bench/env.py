@@ -7,34 +7,30 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import cv2
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from skena_bench.config import RENDERERS, OdometryNoise, RendererName, TaskConfig
-from skena_bench.dataset.episode import Episode
+from skena_bench.config import OdometryNoise, TaskConfig
+from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Episode, SketchStyle, as_action
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
 from skena_bench.dataset.splits import check_split
 from skena_bench.dataset.store import Dataset
+from skena_bench.errors import InvalidArgument
 from skena_bench.metrics import EpisodeMeasure
-from skena_bench.nav.expert import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
+from skena_bench.scenes.grid import NavGrid
 from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.scenes.types import Scene
-from skena_bench.sim.camera import Camera, make_camera
+from skena_bench.sim.renderer import RENDERERS, Renderer, make_renderer, renderer_class
 from skena_bench.sim.world import World
 from skena_bench.sketch.pipeline import SketchConfig, SketchQualityError, draw_sketch
-from skena_bench.sketch.styles import SketchStyle
 from skena_bench.sketch.topdown import View, draw_episode_markers, draw_layout
 from skena_bench.sketch.user import load_user_sketch
 
-if TYPE_CHECKING:
-    from skena_bench.sim.fast_render import FastDepthCamera
-
-ACTION_NAMES = {STOP: "STOP", MOVE_FORWARD: "MOVE_FORWARD", TURN_LEFT: "TURN_LEFT", TURN_RIGHT: "TURN_RIGHT"}
 POSE_LIMIT = 1000.0
 
 
@@ -52,27 +48,11 @@ class RewardConfig:
     """Reward added on a blocked move (use a negative value to penalise)."""
 
 
-def as_action(value: Any) -> int | None:
-    """``value`` as a SkeNa action (an integral scalar 0..3), or None when it is not one."""
-    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
-        a = int(value)
-    elif isinstance(value, (bool, str, bytes)) or np.ndim(value) != 0:
-        return None
-    else:
-        try:
-            a = int(value)
-            if float(value) != a:
-                return None
-        except (TypeError, ValueError, OverflowError):
-            return None
-    return a if a in ACTION_NAMES else None
-
-
 def _resolution(value: Any) -> tuple[int, int]:
     """(width, height) from ``resolution``: one int for a square image or a (width, height) pair of ints."""
     pair = (value, value) if not isinstance(value, (tuple, list)) else tuple(value)
     if len(pair) != 2 or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) for v in pair):
-        raise ValueError(
+        raise InvalidArgument(
             f"resolution={value!r}; give an integer number of pixels (e.g. 128) or a (width, height) pair of integers"
         )
     return int(pair[0]), int(pair[1])
@@ -81,7 +61,7 @@ def _resolution(value: Any) -> tuple[int, int]:
 def _episode_index(value: Any) -> int:
     """``options["episode_index"]`` as an int; refuses bools, strings and floats."""
     if not isinstance(value, (int, np.integer)) or isinstance(value, bool):
-        raise ValueError(f"episode_index={value!r}; give an integer index into the split")
+        raise InvalidArgument(f"episode_index={value!r}; give an integer index into the split")
     return int(value)
 
 
@@ -114,7 +94,7 @@ class SkeNaEnv(gym.Env):
     def __init__(
         self,
         split: str | None = None,
-        renderer: RendererName = "tiny",
+        renderer: str = "tiny",
         resolution: int | tuple[int, int] = 128,
         rgb: bool = False,
         sketch_size: int = 256,
@@ -132,7 +112,7 @@ class SkeNaEnv(gym.Env):
         self.dataset = Dataset(data) if split is not None else None
         self._split_view = self.dataset.split(split) if self.dataset is not None and split is not None else None
         if sketch_style not in ("low", "high", "random"):
-            raise ValueError(f"sketch_style={sketch_style!r}; choose 'low', 'high' or 'random'")
+            raise InvalidArgument(f"sketch_style={sketch_style!r}; choose 'low', 'high' or 'random'")
         self.sketch_style = sketch_style
         if user_sketches is not None and not Path(user_sketches).is_dir():
             raise FileNotFoundError(
@@ -142,7 +122,7 @@ class SkeNaEnv(gym.Env):
         self.user_sketches = user_sketches
         self._cursor = 0
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode={render_mode!r}; supported: {self.metadata['render_modes']}")
+            raise InvalidArgument(f"render_mode={render_mode!r}; supported: {self.metadata['render_modes']}")
         base = task or TaskConfig()
         width, height = _resolution(resolution)
         self.task = dataclasses.replace(
@@ -151,23 +131,33 @@ class SkeNaEnv(gym.Env):
             sketch_size=sketch_size,
             odometry_noise=odometry_noise or base.odometry_noise,
         )
-        if renderer not in RENDERERS:
-            raise ValueError(f"unknown renderer {renderer!r}; choose one of {', '.join(RENDERERS)}")
-        if renderer == "fast" and (rgb or base.rgb):
-            raise ValueError("renderer='fast' renders depth only; use renderer='tiny' (or 'egl') with rgb=True")
-        self.renderer = renderer
+        self._renderer_class = renderer_class(renderer)
+        if self.task.rgb and not self._renderer_class.supports_rgb:
+            with_rgb = " or ".join(repr(name) for name in RENDERERS if renderer_class(name).supports_rgb)
+            raise InvalidArgument(f"renderer={renderer!r} renders depth only; with rgb=True use renderer={with_rgb}")
+        self.renderer_name = renderer
         self.render_mode = render_mode
         self.scene_seeds = tuple(int(s) for s in (scene_seeds if scene_seeds is not None else SEEN_SCENE_SEEDS))
         if not self.scene_seeds:
-            raise ValueError("scene_seeds is empty; give at least one procedural scene seed")
+            raise InvalidArgument("scene_seeds is empty; give at least one procedural scene seed")
         self.constraints = constraints or EpisodeConstraints()
         self.reward_config = reward or RewardConfig()
         self._geodesics = GeodesicCache()
         self._world: World | None = None
-        self._camera: Camera | FastDepthCamera | None = None
+        self._renderer: Renderer | None = None
         self._episode: Episode | None = None
         self._measure: EpisodeMeasure | None = None
         self._done = True
+        # The episode state, all set by reset.
+        self._grid: NavGrid | None = None
+        self._field: GeodesicField | None = None
+        self._x: float | None = None
+        self._y: float | None = None
+        self._turns: int | None = None
+        self._odom: np.ndarray | None = None
+        self._trajectory: list[tuple[float, float]] | None = None
+        self._distance: float | None = None
+        self._sketch_obs: dict[str, np.ndarray] | None = None
 
         cam = self.task.camera
         obs = {
@@ -204,8 +194,16 @@ class SkeNaEnv(gym.Env):
         return self._world
 
     @property
+    def renderer(self) -> Renderer | None:
+        """The renderer drawing the current scene (``renderer_name`` names it); None before the first ``reset``,
+        which builds it with the scene's world."""
+        return self._renderer
+
+    @property
     def geodesic(self) -> GeodesicField:
-        """The distance field toward the current goal."""
+        """The distance field toward the current goal; set by ``reset``."""
+        if self._field is None:
+            raise RuntimeError("no episode yet: call reset() first")
         return self._field
 
     @property
@@ -223,13 +221,20 @@ class SkeNaEnv(gym.Env):
         return self._measure
 
     def _load_scene(self, scene: Scene) -> None:
-        """Build the world for ``scene`` unless it is already loaded (bodies are reused across episodes)."""
-        if self._world is not None and self._world.scene.content_hash() == scene.content_hash():
+        """Build the world and the renderer for ``scene`` unless it is already loaded (bodies are reused across
+        episodes); a scene the renderer cannot draw is refused before anything is built."""
+        built = self._world is not None and self._renderer is not None
+        if built and self._world.scene.content_hash() == scene.content_hash():
             return
-        if self._world is not None:
-            self._world.close()
-        self._world = World(scene, self.task, visuals=self.renderer != "fast")
-        self._camera = make_camera(self._world, self.task.camera, self.renderer)
+        self._renderer_class.check_scene(scene)
+        self._unload_scene()
+        self._world = World(
+            scene,
+            self.task,
+            visuals=self._renderer_class.needs_world_visuals,
+            prepare=self._renderer_class.prepare_client,
+        )
+        self._renderer = make_renderer(self.renderer_name, self._world, self.task.camera)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -241,13 +246,17 @@ class SkeNaEnv(gym.Env):
                 cached_apartment(episode.scene_seed) if episode.scene_seed is not None else None
             )
             if scene is None:
-                raise ValueError(f"episode {episode.episode_id} has no scene_seed; pass options={{'scene': Scene}}")
+                raise InvalidArgument(
+                    f"episode {episode.episode_id} has no scene_seed; pass options={{'scene': Scene}}"
+                )
         elif self._split_view is not None and self.split != "train":
             episodes = self._split_view.episodes
             if "episode_index" in options:
                 self._cursor = _episode_index(options["episode_index"])
                 if not 0 <= self._cursor < len(episodes):
-                    raise ValueError(f"episode_index {self._cursor} outside 0..{len(episodes) - 1} of {self.split}")
+                    raise InvalidArgument(
+                        f"episode_index {self._cursor} outside 0..{len(episodes) - 1} of {self.split}"
+                    )
             episode = episodes[self._cursor % len(episodes)]
             self._cursor += 1
             scene = self.dataset.scene(episode.scene_id)
@@ -300,18 +309,9 @@ class SkeNaEnv(gym.Env):
         raise RuntimeError("20 fresh episodes in a row could not be sketched; check the scene seeds")
 
     def _train_episode(self, index: int | None) -> tuple[Episode, Scene]:
-        from skena_bench.dataset.build import DatasetConfig, make_episode
-
         assert self.dataset is not None and self._split_view is not None
-        total = self.dataset.manifest["splits"]["train"]["episodes"]
-        i = int(self.np_random.integers(total)) if index is None else int(index)
-        if self.dataset.manifest["splits"]["train"].get("materialised"):
-            episode = self._split_view.episodes[i]
-        else:
-            cfg = self.dataset.manifest["config"]
-            config = DatasetConfig(seed=cfg["seed"], seen_scenes=tuple(cfg["seen_scenes"]),
-                                   unseen_scenes=tuple(cfg["unseen_scenes"]))  # fmt: skip
-            episode, _ = make_episode(config, "train", i, with_sketches=False)
+        i = int(self.np_random.integers(len(self._split_view))) if index is None else index
+        episode = self.dataset.train_episode(i)
         return episode, self.dataset.scene(episode.scene_id)
 
     def _shipped_sketch(self, episode: Episode) -> dict[str, np.ndarray]:
@@ -360,7 +360,7 @@ class SkeNaEnv(gym.Env):
             raise RuntimeError("step() called on a finished episode; call reset() first")
         a = as_action(action)
         if a is None:
-            raise ValueError(
+            raise InvalidArgument(
                 f"invalid action {action!r}; SkeNa actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
             )
         t = self.task
@@ -420,8 +420,8 @@ class SkeNaEnv(gym.Env):
 
     # -- observations ----------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
-        assert self._camera is not None
-        frame = self._camera.render(self._x, self._y, self.yaw, rgb=self.task.rgb)
+        assert self._renderer is not None
+        frame = self._renderer.render(self._x, self._y, self.yaw, rgb=self.task.rgb)
         x, y, yaw = self._odom if self.task.odometry_noise.enabled else self.true_relative_pose()
         pose = np.array(
             [min(max(x, -POSE_LIMIT), POSE_LIMIT), min(max(y, -POSE_LIMIT), POSE_LIMIT), yaw], dtype=np.float32
@@ -462,6 +462,13 @@ class SkeNaEnv(gym.Env):
         return img
 
     def close(self) -> None:
+        self._unload_scene()
+
+    def _unload_scene(self) -> None:
+        """Free the renderer and the world (a later reset builds them again)."""
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         if self._world is not None:
             self._world.close()
             self._world = None

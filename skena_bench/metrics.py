@@ -9,6 +9,9 @@ from typing import Any
 
 import numpy as np
 
+from skena_bench.config import TaskConfig
+
+_TASK = TaskConfig()
 PERCENT_METRICS = ("success", "spl", "soft_spl", "soft_spl_paper")
 """Metrics reported in percent, as in the paper."""
 
@@ -52,8 +55,8 @@ class EpisodeMeasure:
     """Accumulates one episode's walk; ``result`` gives the per-episode record of SPEC section 3."""
 
     geodesic_distance: float
-    success_distance: float = 1.0
-    thresholds: tuple[float, ...] = (0.5, 1.0, 2.0, 3.0)
+    success_distance: float = _TASK.success_distance
+    thresholds: tuple[float, ...] = _TASK.success_thresholds
     steps: int = 0
     path_length: float = 0.0
     collisions: int = 0

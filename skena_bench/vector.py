@@ -7,6 +7,9 @@ from typing import Any, Literal
 
 from skena_bench.env import SkeNaEnv
 
+LEARNING_STACK = ("stable_baselines3", "torch")
+"""Import names that come with the ``baselines`` extra, not with skena-bench itself."""
+
 
 def make_vec_env(num_envs: int, backend: Literal["async", "sync", "sb3"] = "async", **env_kwargs: Any):
     """``num_envs`` SkeNa envs behind gymnasium's vector API (``async``: one process each, ``sync``: in process)
@@ -26,7 +29,17 @@ def make_vec_env(num_envs: int, backend: Literal["async", "sync", "sb3"] = "asyn
 
         return SyncVectorEnv([make] * num_envs)
     if backend == "sb3":
-        from stable_baselines3.common.vec_env import SubprocVecEnv
+        try:
+            from stable_baselines3.common.vec_env import SubprocVecEnv
+        except ModuleNotFoundError as exc:
+            missing = (exc.name or "").partition(".")[0]
+            if missing not in LEARNING_STACK:
+                raise
+            raise ModuleNotFoundError(
+                f"the 'sb3' backend needs {missing}, which is not installed; install the learning stack with "
+                "`pip install \"skena-bench[baselines]\"`, or use the 'async' or 'sync' backend",
+                name=missing,
+            ) from exc
 
         return SubprocVecEnv([make] * num_envs, start_method="spawn")
     raise ValueError(f"unknown backend {backend!r}; choose 'async', 'sync' or 'sb3'")

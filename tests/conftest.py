@@ -6,9 +6,11 @@ import os
 import shutil
 import tempfile
 
+import cv2
+import numpy as np
 import pytest
 
-from skena_bench.scenes.types import Box, Room, Scene
+from skena_bench.scenes.types import Box, Mesh, Room, Scene
 
 # The scene cache lives in a directory of this session, never the user's ~/.cache. Set at import
 # time, in os.environ, so subprocesses the tests spawn (CLI runs, worker pools) inherit it too.
@@ -83,6 +85,47 @@ def make_episode(scene: Scene, start: tuple[float, float], heading: float, goal:
         euclidean_distance=math.dist(start, goal),
         rooms=tuple(sorted({grid.room_at(*start), grid.room_at(*goal)})),
     )
+
+
+def env_at(scene: Scene, start: tuple[float, float], heading: float, goal: tuple[float, float], **kwargs):
+    """A ``SkeNaEnv(**kwargs)`` reset on an episode in ``scene``; (env, obs, info)."""
+    from skena_bench.env import SkeNaEnv
+
+    env = SkeNaEnv(**kwargs)
+    obs, info = env.reset(seed=0, options={"episode": make_episode(scene, start, heading, goal), "scene": scene})
+    return env, obs, info
+
+
+def centre_depth(obs) -> float:
+    """Mean depth of the 2 x 2 pixels at the image centre, metres."""
+    d = obs["depth"][..., 0]
+    h, w = d.shape
+    return float(d[h // 2 - 1 : h // 2 + 1, w // 2 - 1 : w // 2 + 1].mean())
+
+
+def cube_mesh_scene() -> Scene:
+    """A 1 m cube as a triangle mesh, beside one wall box."""
+    v = np.array([[x, y, z] for z in (0, 1) for y in (1, 2) for x in (1, 2)], dtype=float)
+    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
+                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
+    return Scene(name="mesh", meshes=(Mesh(v, f),), walls=(Box(-0.1, -0.1, 0, 4, 0, 2),))
+
+
+def user_drawing(blue: int = 1, purple: int = 1, arrow: bool = True) -> np.ndarray:
+    """A drawing as a user makes one, RGB 400 x 300: two rooms, ``blue`` start discs (arrows up), ``purple`` goals."""
+    from skena_bench.sketch import GOAL_COLOR, START_COLOR
+
+    img = np.full((300, 400, 3), 255, np.uint8)
+    cv2.rectangle(img, (30, 30), (370, 270), (20, 20, 20), 3)
+    cv2.line(img, (200, 30), (200, 120), (20, 20, 20), 3)
+    for k in range(blue):
+        centre = (80 + 60 * k, 220)
+        cv2.circle(img, centre, 9, START_COLOR, -1)
+        if arrow:
+            cv2.arrowedLine(img, centre, (centre[0], centre[1] - 35), START_COLOR, 4)  # pointing up
+    for k in range(purple):
+        cv2.circle(img, (320 - 50 * k, 70), 9, GOAL_COLOR, -1)
+    return img
 
 
 def evaluate(tmp_path, name: str = "r.json", **kwargs):

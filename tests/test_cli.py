@@ -4,7 +4,10 @@ import json
 
 import pytest
 
+from skena_bench import bench
+from skena_bench.bench import format_report
 from skena_bench.cli import main
+from tests.conftest import user_drawing
 
 
 def test_eval_prints_metrics_and_writes_json(tmp_path, capsys):
@@ -21,12 +24,70 @@ def test_eval_prints_metrics_and_writes_json(tmp_path, capsys):
     assert data["dataset"]["version"] == "sor-procedural-v2" and data["split"] == "val_unseen_high"
 
 
-def test_bench_prints_the_table(capsys):
-    assert (
-        main(["bench", "--resolutions", "32", "--steps", "10", "--worker-episodes", "2", "--agreement-scenes", "1"])
-        == 0
-    )
-    assert "env steps/s" in capsys.readouterr().out
+def bench_report() -> dict:
+    """What ``run_benchmark`` returns, with round numbers."""
+    return {
+        "skena_bench_version": "0.1.0",
+        "machine": {"cpu": "Test CPU", "cores": 2, "python": "3.11.9"},
+        "rows": [
+            {"resolution": 64, "renderer": "tiny", "steps": 300, "env_steps_per_s": 400.0, "raw_render_fps": 500.0,
+             "env_overhead": 0.25},
+            {"resolution": 64, "renderer": "fast", "steps": 300, "env_steps_per_s": 1250.0,
+             "raw_render_fps": 1000.0, "env_overhead": -0.2},
+        ],
+        "workers": [
+            {"workers": 1, "episodes": 400, "seconds": 20.0, "episodes_per_min": 1200.0},
+            {"workers": 2, "episodes": 400, "seconds": 12.5, "episodes_per_min": 1920.0},
+        ],
+        "memory": [
+            {"renderer": "tiny", "after_imports_mb": 180.2, "one_env_mb": 260.3, "two_envs_mb": 300.7,
+             "per_extra_env_mb": 40.4},
+        ],
+        "agreement": {"scenes": 20, "poses": 500, "resolution": 128, "pixels_within_3cm_mean": 0.9987,
+                      "pixels_within_3cm_worst_pose": 0.9712, "median_abs_diff_m": 0.000123, "max_abs_diff_m": 0.412},
+    }  # fmt: skip
+
+
+def test_bench_report_renders_every_number():
+    assert format_report(bench_report()).splitlines() == [
+        "machine: Test CPU, 2 cores, Python 3.11.9",
+        "",
+        "| renderer | resolution | env steps/s (one process) | raw render frames/s | env overhead |",
+        "|---|---|---|---|---|",
+        "| tiny | 64x64 | 400 | 500 | +25.0 % |",
+        "| fast | 64x64 | 1250 | 1000 | -20.0 % |",
+        "",
+        "| runner workers | episodes | wall time (s) | episodes/min | speed-up |",
+        "|---|---|---|---|---|",
+        "| 1 | 400 | 20.0 | 1200 | 1.00x |",
+        "| 2 | 400 | 12.5 | 1920 | 1.60x |",
+        "",
+        "| renderer | process after imports (MB) | with one env (MB) | each further env (MB) |",
+        "|---|---|---|---|",
+        "| tiny | 180 | 260 | 40 |",
+        "",
+        "fast vs tiny depth on 500 random poses in 20 procedural scenes (128x128): 99.87 % of pixels within 3 cm "
+        "(worst pose 97.12 %), median |difference| 0.123 mm, max 41.2 cm",
+    ]
+
+
+def test_bench_report_leaves_out_what_was_skipped():
+    text = format_report({**bench_report(), "workers": [], "agreement": None})
+    assert "runner workers" not in text and "fast vs tiny" not in text
+    assert "| tiny | 64x64 | 400 | 500 | +25.0 % |" in text and "| tiny | 180 | 260 | 40 |" in text
+
+
+def test_bench_command_passes_its_options_and_writes_the_report(tmp_path, capsys, monkeypatch):
+    calls = []
+    monkeypatch.setattr(bench, "run_benchmark", lambda **kwargs: calls.append(kwargs) or bench_report())
+    out = tmp_path / "bench.json"
+    args = ["bench", "--resolutions", "32", "64", "--steps", "10", "--renderers", "fast", "--worker-episodes", "0",
+            "--agreement-scenes", "0", "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    assert calls == [{"resolutions": (32, 64), "steps": 10, "seed": 0, "renderers": ("fast",), "worker_episodes": 0,
+                      "agreement_scenes": 0}]  # fmt: skip
+    assert format_report(bench_report()) in capsys.readouterr().out
+    assert json.loads(out.read_text()) == bench_report()
 
 
 def test_bad_input_exits_2_with_a_message(tmp_path, capsys):
@@ -81,8 +142,6 @@ def test_ls_splits_on_the_embedded_dataset(capsys):
 
 def test_sketch_import_via_cli(tmp_path, capsys):
     import cv2
-
-    from tests.test_sketch import user_drawing
 
     img = tmp_path / "drawing.png"
     cv2.imwrite(str(img), cv2.cvtColor(user_drawing(), cv2.COLOR_RGB2BGR))

@@ -1,5 +1,6 @@
 """SoR-procedural: a tiny build made in the test, and the embedded default dataset."""
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -7,14 +8,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from skena_bench.config import TaskConfig
+from skena_bench.cli import main
+from skena_bench.core import sha256_file
 from skena_bench.dataset import store
-from skena_bench.dataset.build import DatasetConfig, build_dataset, expert_solves, make_episode
-from skena_bench.dataset.episode import Episode
+from skena_bench.dataset.build import build_dataset
+from skena_bench.dataset.generate import DatasetConfig, generate_episode
+from skena_bench.dataset.manifest import Manifest, dataset_hash
+from skena_bench.dataset.sampling import EpisodeConstraints
 from skena_bench.dataset.splits import SPLITS, VAL_SPLITS
-from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError, sha256_file
+from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError
 from skena_bench.env import SkeNaEnv
-from skena_bench.nav.geodesic import GeodesicField
+from skena_bench.sketch.pipeline import SketchConfig
 
 TINY = DatasetConfig.with_scene_count(3, val_episodes=3)
 
@@ -33,7 +37,7 @@ def embedded() -> Dataset:
 
 def test_build_is_reproducible(tiny, tmp_path):
     again = Dataset(build_dataset(tmp_path / "again", TINY, materialise_train=3, progress=False).parent)
-    assert again.manifest["files"] == tiny.manifest["files"]
+    assert again.manifest.files == tiny.manifest.files
     assert again.hash == tiny.hash
 
 
@@ -45,7 +49,7 @@ def test_build_refuses_to_overwrite(tiny):
 def test_verify_names_the_corrupted_file(tiny, tmp_path):
     root = tmp_path / "copy"
     shutil.copytree(tiny.root, root)
-    assert len(Dataset(root).verify()) == len(tiny.manifest["files"])
+    assert len(Dataset(root).verify()) == len(tiny.manifest.files)
     victim = root / "sketches" / "val_unseen_high" / "00001.png"
     data = bytearray(victim.read_bytes())
     data[len(data) // 2] ^= 0x01
@@ -86,12 +90,101 @@ def test_check_split_of_a_materialised_train_split(tiny):
 
 
 def test_train_episodes_are_deterministic_and_not_val(tiny):
-    a = make_episode(TINY, "train", 7, with_sketches=False)[0]
-    b = make_episode(TINY, "train", 7, with_sketches=False)[0]
+    a = generate_episode(TINY, "train", 7)
+    b = generate_episode(TINY, "train", 7)
     assert a == b
     val = {(e.start_position, e.goal_position) for e in tiny.split("val_seen_low").episodes}
-    train = [make_episode(TINY, "train", i, with_sketches=False)[0] for i in range(10)]
+    train = [generate_episode(TINY, "train", i) for i in range(10)]
     assert not val & {(e.start_position, e.goal_position) for e in train}
+
+
+# --- the manifest ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("root", [EMBEDDED_ROOT, None], ids=["embedded", "tiny"])
+def test_manifest_round_trip_is_byte_identical(root, tiny):
+    raw = ((root or tiny.root) / "manifest.json").read_bytes()
+    manifest = Manifest.from_bytes(raw)
+    assert manifest.to_bytes() == raw
+    assert manifest.dataset_hash == dataset_hash(manifest.files, manifest.scenes)
+    assert isinstance(manifest.config.constraints, EpisodeConstraints)
+    assert isinstance(manifest.config.sketch, SketchConfig)
+    if root is None:
+        assert manifest.config == TINY  # the full build config, nested dataclasses and tuples included
+
+
+def _edited(raw: bytes, edit) -> bytes:
+    data = json.loads(raw)
+    edit(data)
+    return json.dumps(data).encode()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda m: m.pop("task_version"), "key 'task_version' is missing"),
+        (lambda m: m["config"]["constraints"].pop("min_rooms"), "key 'config.constraints.min_rooms' is missing"),
+        (lambda m: m["config"].update(max_redraws="20"), "key 'config.max_redraws' is str .*expected an integer"),
+        (
+            lambda m: m["config"]["sketch"]["strokes"].update(wobble=[0.1]),
+            "key 'config.sketch.strokes.wobble' is list .*a list of 2",
+        ),
+        (lambda m: m["splits"]["train"].update(materialised=1), "key 'splits.train.materialised' is int"),
+        (lambda m: m["scenes"]["proc-00003"].update(group="maybe"), "key 'scenes.proc-00003.group' is 'maybe'"),
+        (lambda m: m["files"].update({"x.png": 7}), "key 'files.x.png' is int"),
+        (lambda m: m.update(colour="red"), "key 'colour' is not a field of Manifest"),
+        (lambda m: m["splits"].update(test=m["splits"]["train"]), "key 'splits.test' is not a split"),
+        (lambda m: m["config"].update(unseen_scenes=[0]), "key 'config' is not a valid DatasetConfig: .*both seen"),
+    ],
+)
+def test_a_bad_manifest_is_refused_naming_the_key(edit, message):
+    raw = (EMBEDDED_ROOT / "manifest.json").read_bytes()
+    with pytest.raises(DatasetError, match=f"bad.json: {message}"):
+        Manifest.from_bytes(_edited(raw, edit), "bad.json")
+
+
+def test_on_demand_train_episodes_follow_the_full_build_config(tmp_path):
+    """A build with non-default constraints and sketch settings: train episode i is the same either way."""
+    config = dataclasses.replace(
+        TINY,
+        val_episodes=1,
+        seed=5,
+        constraints=EpisodeConstraints(min_geodesic=3.0, max_geodesic=9.0, min_rooms=3, min_ratio=1.2),
+        sketch=SketchConfig(max_attempts=4),
+        max_redraws=7,
+    )
+    stored = Dataset(build_dataset(tmp_path / "stored", config, materialise_train=4, progress=False).parent)
+    on_demand = Dataset(build_dataset(tmp_path / "on-demand", config, progress=False).parent)
+    assert on_demand.manifest.config == config and not on_demand.manifest.splits["train"].materialised
+    for i in range(4):
+        episode = on_demand.train_episode(i)
+        assert episode.to_dict() == stored.train_episode(i).to_dict()
+        assert 3.0 <= episode.geodesic_distance <= 9.0 and len(set(episode.rooms)) >= 3
+        assert episode != generate_episode(DatasetConfig(seed=5, seen_scenes=config.seen_scenes,
+                                                         unseen_scenes=config.unseen_scenes), "train", i)  # fmt: skip
+    with pytest.raises(ValueError, match="outside 0..3"):
+        stored.train_episode(4)
+    assert stored.verify(deep=True) and on_demand.verify(deep=True)
+
+
+def test_deep_verify_names_a_broken_episode(tiny, tmp_path, capsys):
+    root = tmp_path / "broken"
+    shutil.copytree(tiny.root, root)
+    path = root / "episodes" / "val_unseen.json"
+    records = json.loads(path.read_text())
+    records[1]["geodesic_distance"] += 0.5
+    path.write_text(json.dumps(records, indent=1, sort_keys=True) + "\n")
+    manifest = Dataset(root).manifest  # re-checksummed, so only the deep check can tell
+    files = {**manifest.files, "episodes/val_unseen.json": sha256_file(path)}
+    fixed = dataclasses.replace(manifest, files=files, dataset_hash=dataset_hash(files, manifest.scenes))
+    (root / "manifest.json").write_bytes(fixed.to_bytes())
+    assert Dataset(root).verify()
+    with pytest.raises(DatasetError, match=r"1 of 9 stored episodes .* val_unseen-00001: stored geodesic distance"):
+        Dataset(root).verify(deep=True)
+    assert main(["dataset", "verify", "--deep", "--data", str(root)]) == 2
+    assert "val_unseen-00001" in capsys.readouterr().err
+    assert main(["dataset", "verify", "--deep", "--data", str(tiny.root)]) == 0
+    assert "9 stored episodes keep every episode rule" in capsys.readouterr().out
 
 
 # --- the embedded default -------------------------------------------------------------------
@@ -102,35 +195,25 @@ def test_embedded_dataset_verifies(embedded):
     assert len(embedded.verify()) == 4 * 400 + 2
     for name in VAL_SPLITS:
         assert len(embedded.split(name)) == 400
-    assert embedded.manifest["splits"]["train"]["episodes"] >= 10_000
+    assert embedded.manifest.splits["train"].episodes >= 10_000
 
 
 def test_embedded_scene_partition(embedded):
-    scenes = embedded.manifest["scenes"]
-    assert sum(s["group"] == "seen" for s in scenes.values()) == 60
-    assert sum(s["group"] == "unseen" for s in scenes.values()) == 11
-    seen = {k for k, s in scenes.items() if s["group"] == "seen"}
+    scenes = embedded.manifest.scenes
+    assert sum(s.group == "seen" for s in scenes.values()) == 60
+    assert sum(s.group == "unseen" for s in scenes.values()) == 11
+    seen = {k for k, s in scenes.items() if s.group == "seen"}
     unseen = set(scenes) - seen
     assert {e.scene_id for e in embedded.split("val_seen_low").episodes} <= seen
     assert {e.scene_id for e in embedded.split("val_unseen_low").episodes} <= unseen
-    train_cfg = DatasetConfig(seed=embedded.manifest["config"]["seed"])
-    train = [make_episode(train_cfg, "train", i, with_sketches=False)[0] for i in range(0, 600, 37)]
+    assert embedded.manifest.config == DatasetConfig()
+    train = [embedded.train_episode(i) for i in range(0, 600, 37)]
     assert {e.scene_id for e in train} <= seen
 
 
 def test_embedded_scenes_regenerate_bit_exactly(embedded):
-    for scene_id in embedded.manifest["scenes"]:
+    for scene_id in embedded.manifest.scenes:
         embedded.scene(scene_id)  # raises DatasetError on a hash mismatch
-
-
-def test_every_val_episode_is_valid_and_expert_solvable(embedded):
-    task = TaskConfig()
-    for group in ("val_seen_low", "val_unseen_low"):
-        for ep in embedded.split(group).episodes:
-            assert 5.0 <= ep.geodesic_distance <= 30.0, ep.episode_id
-            assert len(set(ep.rooms)) >= 2, ep.episode_id
-            assert ep.geodesic_distance >= 1.1 * ep.euclidean_distance
-            assert expert_solves(embedded.scene(ep.scene_id), ep, task), ep.episode_id
 
 
 def test_low_and_high_share_episodes_and_rooms(embedded):
@@ -184,25 +267,15 @@ def test_more_rooms_more_strokes_across_the_dataset(embedded):
     assert rho > 0.5
 
 
-def _d0_mismatches(episodes: list[Episode]) -> list[tuple[str, float, float]]:
-    """(episode id, stored d0, d0 on the env's grid) wherever the two differ by more than 1e-5 m."""
-    dataset, task = Dataset(), TaskConfig()
-    out = []
-    for ep in episodes:
-        grid = dataset.scene(ep.scene_id).navigability(task.agent_radius, task.grid_cell, task.agent_height)
-        d0 = GeodesicField(grid, ep.goal_position).distance(*ep.start_position)
-        if abs(d0 - ep.geodesic_distance) > 1e-5:
-            out.append((ep.episode_id, ep.geodesic_distance, d0))
-    return out
-
-
-def test_stored_d0_is_the_env_grids_distance_with_an_empty_and_a_warm_cache(embedded, tmp_path, monkeypatch):
+def test_a_sample_of_val_episodes_keeps_the_rules_with_an_empty_and_a_warm_cache(embedded, tmp_path, monkeypatch):
+    """What `skena-bench dataset verify --deep` checks for all 800 (start/goal, d0 on the env's grid, expert)."""
     monkeypatch.setenv("SKENA_BENCH_CACHE", str(tmp_path))
     sample = [ep for name in ("val_seen_low", "val_unseen_low") for ep in embedded.split(name).episodes[::20]]
     assert len(sample) == 40
-    assert _d0_mismatches(sample) == []  # scenes generated
+    assert Dataset().episode_problems(sample) == []  # scenes generated
     assert len({ep.scene_id for ep in sample}) == len(list((tmp_path / "scenes").glob("*.json.gz")))
-    assert _d0_mismatches(sample) == []  # scenes loaded from the cache
+    assert Dataset().episode_problems(sample) == []  # scenes loaded from the cache
+    assert len(embedded.stored_episodes()) == 800
 
 
 @pytest.fixture
@@ -218,7 +291,7 @@ def test_check_split_of_a_pristine_copy(embedded, embedded_copy):
     assert copy.split_hash == shipped.split_hash and copy.episodes == 400
     assert Dataset(embedded_copy).check_split("val_seen_high").split_hash != copy.split_hash
     train = embedded.check_split("train")
-    assert train.modified == () and train.episodes == embedded.manifest["splits"]["train"]["episodes"]
+    assert train.modified == () and train.episodes == embedded.manifest.splits["train"].episodes
 
 
 def test_check_split_names_an_edited_episode_list(embedded, embedded_copy):

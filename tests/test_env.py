@@ -1,5 +1,7 @@
 """The gymnasium contract: checkers, determinism, spaces, termination, info, errors."""
 
+import sys
+
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -10,6 +12,8 @@ from skena_bench.config import TaskConfig
 from skena_bench.env import SkeNaEnv
 from skena_bench.nav import MOVE_FORWARD, STOP, TURN_LEFT
 from skena_bench.sketch import GOAL_COLOR, START_COLOR
+from skena_bench.sketch.topdown import STROKE_COLOR, View
+from tests.conftest import env_at
 
 
 def test_registered_and_passes_gymnasium_checker():
@@ -26,6 +30,18 @@ def test_passes_stable_baselines3_checker():
     env = gym.make("skena/SkeNa-v1", resolution=64).unwrapped
     sb3_check_env(env, warn=True)
     env.close()
+
+
+def test_sb3_backend_without_the_baselines_extra_says_what_to_install(monkeypatch):
+    from skena_bench.vector import make_vec_env
+
+    # What an install without the extra meets: None in sys.modules fails the import, also of the
+    # submodules an earlier test has imported.
+    for name in {"stable_baselines3", *(m for m in sys.modules if m.startswith("stable_baselines3."))}:
+        monkeypatch.setitem(sys.modules, name, None)
+    message = r"'sb3' backend needs stable_baselines3, which is not installed.*pip install \"skena-bench\[baselines\]\""
+    with pytest.raises(ModuleNotFoundError, match=message):
+        make_vec_env(2, "sb3", resolution=32)
 
 
 def rollout(env, actions):
@@ -123,9 +139,95 @@ def test_odometry_noise_changes_pose_only():
     assert not np.allclose(e["pose"], n["pose"])
 
 
-def test_render_shows_the_layout():
-    env = SkeNaEnv(resolution=32, render_mode="rgb_array")
-    env.reset(seed=0)
-    env.step(MOVE_FORWARD)
+def test_render_shows_the_layout_the_path_and_the_markers(two_rooms):
+    env, _, _ = env_at(two_rooms, (1.0, 1.0), 0.0, (8.0, 2.0), resolution=32, render_mode="rgb_array")
+    for _ in range(8):
+        env.step(MOVE_FORWARD)
+    assert env.position == (3.0, 1.0)
     frame = env.render()
-    assert frame.shape == (512, 512, 3) and frame.dtype == np.uint8 and frame.min() < 100
+    assert frame.shape == (512, 512, 3) and frame.dtype == np.uint8
+    view = View.fit(two_rooms.bounds(), 512)
+
+    def colour_at(x, y):
+        col, row = view.px(x, y)
+        return frame[int(round(float(row))), int(round(float(col)))].astype(int)
+
+    path, floor, furniture = (230, 120, 20), (246, 246, 242), (150, 150, 150)
+    for (x, y), colour in [
+        ((1.0, 1.0), START_COLOR),
+        ((2.5, 1.0), path),  # walked, past the start arrow
+        ((3.0, 1.0), path),  # where the agent stands now
+        ((4.0, 1.0), floor),  # not walked yet
+        ((8.0, 2.0), GOAL_COLOR),
+        ((-0.05, 2.0), STROKE_COLOR),  # the outer wall
+        ((5.0, 3.0), STROKE_COLOR),  # the wall between the rooms
+        ((5.0, 0.75), floor),  # its doorway
+        ((1.5, 3.0), furniture),  # the bed
+    ]:
+        assert np.abs(colour_at(x, y) - colour).max() <= 10, (x, y)
+
+
+def test_renderer_registry_names_and_unknown_names():
+    from skena_bench.sim.renderer import RENDERER_NAMES
+
+    assert RENDERER_NAMES == ("tiny", "egl", "fast")
+    with pytest.raises(
+        ValueError, match=r"unknown renderer 'fats'\. Did you mean 'fast'\? Choose one of tiny, egl, fast"
+    ):
+        SkeNaEnv(renderer="fats")
+
+
+class ConstantDepth:
+    """A toy renderer: a wall 2 m ahead everywhere."""
+
+    supports_rgb = False
+    needs_world_visuals = False
+    closed = 0
+
+    def __init__(self, world, config):
+        self.config = config
+
+    @staticmethod
+    def prepare_client(client):
+        pass
+
+    @staticmethod
+    def check_scene(scene):
+        pass
+
+    def render_raw(self, x, y, yaw):
+        return np.full((self.config.image_height, self.config.width, 1), 2.0, dtype=np.float32)
+
+    def render(self, x, y, yaw, rgb=False):
+        from skena_bench.sim.renderer import Frame
+
+        return Frame(depth=self.render_raw(x, y, yaw), rgb=None)
+
+    def close(self):
+        ConstantDepth.closed += 1
+
+
+def test_a_registered_toy_renderer_plays_with_no_other_change(monkeypatch):
+    from skena_bench.sim.renderer import RENDERERS, Renderer, RendererSpec
+
+    monkeypatch.setitem(RENDERERS, "toy", RendererSpec(ConstantDepth, "a wall 2 m ahead"))
+    env = SkeNaEnv(renderer="toy", resolution=32)
+    assert env.renderer is None and env.renderer_name == "toy"
+    obs, _ = env.reset(seed=0)
+    assert isinstance(env.renderer, ConstantDepth) and isinstance(env.renderer, Renderer)
+    assert np.all(obs["depth"] == 2.0) and env.observation_space.contains(obs)
+    env.step(MOVE_FORWARD)
+    env.close()
+    assert ConstantDepth.closed == 1 and env.renderer is None
+    with pytest.raises(
+        ValueError, match="renderer='toy' renders depth only; with rgb=True use renderer='tiny' or 'egl'"
+    ):
+        SkeNaEnv(renderer="toy", rgb=True)
+
+
+def test_episode_state_before_the_first_reset():
+    env = SkeNaEnv(resolution=32)
+    assert env.renderer is None and env.world is None
+    for name in ("geodesic", "measure", "sketch_observation"):
+        with pytest.raises(RuntimeError, match=r"call reset\(\) first"):
+            getattr(env, name)

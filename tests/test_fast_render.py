@@ -8,9 +8,9 @@ from gymnasium.utils.env_checker import check_env
 from skena_bench.bench import renderer_agreement
 from skena_bench.env import SkeNaEnv
 from skena_bench.nav import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from skena_bench.sim.renderer import renderer_class
 from skena_bench.vector import make_vec_env
-from tests.test_scenes import cube_mesh_scene
-from tests.test_world import centre_depth, env_at
+from tests.conftest import centre_depth, cube_mesh_scene, env_at
 
 
 def test_agrees_with_the_reference_renderer():
@@ -44,16 +44,26 @@ def test_passes_the_gymnasium_checker():
 
 
 def test_refuses_what_it_cannot_render_exactly():
-    with pytest.raises(ValueError, match="depth only"):
+    fast = renderer_class("fast")
+    assert not fast.supports_rgb and not fast.needs_world_visuals
+    with pytest.raises(
+        ValueError, match="renderer='fast' renders depth only; with rgb=True use renderer='tiny' or 'egl'"
+    ):
         SkeNaEnv(renderer="fast", rgb=True)
-    env = SkeNaEnv(renderer="fast")
     scene = cube_mesh_scene()
+    with pytest.raises(
+        ValueError, match="renderer='fast' draws only scenes built from vertical boxes.*renderer='tiny'"
+    ):
+        fast.check_scene(scene)
+    env = SkeNaEnv(renderer="fast")
     from tests.conftest import make_episode
 
     with pytest.raises(ValueError, match="triangle mesh.*renderer='tiny'"):
         env.reset(options={"episode": make_episode(scene, (3.2, 1.0), 0.0, (0.5, 0.5)), "scene": scene})
-    with pytest.raises(ValueError, match="unknown renderer"):
-        SkeNaEnv(renderer="vulkan")
+    assert env.world is None and env.renderer is None  # refused before the world was built
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="depth only"):
+        env.renderer.render(*env.position, env.yaw, rgb=True)
 
 
 @pytest.mark.parametrize("backend", ["sync", "async", "sb3"])

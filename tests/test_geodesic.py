@@ -1,11 +1,14 @@
-"""Geodesic distances: Euclidean on open floor, the true detour around a wall."""
+"""Geodesic distances: Euclidean on open floor, the true detour around a wall, unreachable and invalid goals."""
 
 import math
 
 import numpy as np
 import pytest
 
-from skena_bench.nav import GeodesicCache, GeodesicField, geodesic_distance
+from skena_bench.nav import GeodesicCache, GeodesicField, geodesic_distance, shortest_path
+from skena_bench.nav.geodesic import UNREACHABLE
+from skena_bench.scenes.types import Box, Scene
+from tests.conftest import HEIGHT, box_room, outer_walls
 
 
 def test_open_floor_matches_euclidean_within_two_percent(empty_room):
@@ -42,13 +45,27 @@ def test_detour_round_a_wall_is_the_true_detour(thin_wall_room):
     assert d > 1.7 * math.dist(start, goal)
 
 
-def test_unreachable_and_invalid_goals(two_rooms, empty_room):
+def test_unreachable_and_invalid_goals(two_rooms):
     grid = two_rooms.navigability()
-    with pytest.raises(ValueError, match="not on navigable floor"):
-        GeodesicField(grid, (1.5, 3.0))  # on the bed
+    for goal in [(1.5, 3.0), (5.0, 2.0), (20.0, 2.0)]:  # on the bed, inside the wall, outside the scene
+        with pytest.raises(ValueError, match="not on navigable floor"):
+            GeodesicField(grid, goal)
     field = GeodesicField(grid, (8.0, 1.0))
     assert math.isfinite(field.distance(2.0, 1.0))  # through the doorway
     assert field.distance(2.0, 1.0) > math.dist((2.0, 1.0), (8.0, 1.0))
+    assert math.dist(shortest_path(field, (2.0, 1.0))[-1], (8.0, 1.0)) < grid.cell
+
+    # The same rooms with the doorway walled up: the goal in the kitchen cannot be reached from the bedroom.
+    walls = (*two_rooms.walls, Box(4.95, 0.3, 0, 5.05, 1.2, HEIGHT))
+    grid = Scene(name="test-sealed", walls=walls, obstacles=two_rooms.obstacles, rooms=two_rooms.rooms).navigability()
+    field = GeodesicField(grid, (8.0, 1.0))
+    bedroom, kitchen = grid.navigable & (grid.room_ids == 0), grid.navigable & (grid.room_ids == 1)
+    assert bedroom.any() and np.all(field.field[bedroom] == UNREACHABLE)
+    assert np.isfinite(field.field[kitchen]).all()
+    # distance() reads such a start as finite on purpose (the grid cannot tell a sealed room from a gap it
+    # closed, see the pockets test below); whether the goal can be reached is the field's and the path's answer.
+    with pytest.raises(ValueError, match="cannot reach the goal"):
+        shortest_path(field, (2.0, 1.0))
 
 
 def test_cache_marches_each_goal_once(empty_room):
@@ -63,9 +80,6 @@ def test_cache_marches_each_goal_once(empty_room):
 
 def test_pockets_the_grid_cuts_off_still_read_finite():
     """A 0.40 m gap: the 0.36 m body squeezes through in PyBullet, the conservative grid closes it."""
-    from skena_bench.scenes.types import Box, Scene
-    from tests.conftest import HEIGHT, box_room, outer_walls
-
     walls = outer_walls(0, 0, 8, 4) + [Box(3.95, 0, 0, 4.05, 1.8, HEIGHT), Box(3.95, 2.2, 0, 4.05, 4, HEIGHT)]
     scene = Scene(name="gap", walls=tuple(walls), rooms=(box_room(0, 0, 4, 4), box_room(4, 0, 8, 4, 1)))
     field = GeodesicField(scene.navigability(), (2.0, 2.0))

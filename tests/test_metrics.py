@@ -1,9 +1,13 @@
 """Metrics on hand-worked episodes (SPEC section 3)."""
 
+import ast
 import math
+from pathlib import Path
 
 import pytest
 
+import skena_bench
+from skena_bench.config import TaskConfig
 from skena_bench.metrics import EpisodeMeasure, aggregate, mean_ci, soft_spl, soft_spl_paper, spl, success
 
 
@@ -124,3 +128,39 @@ def test_an_aborted_episode_fails_at_every_threshold():
     r = m.result(aborted=True)
     assert r["success"] == 0.0 and r["spl"] == 0.0 and set(r["success_at"].values()) == {0.0}
     assert r["soft_spl"] == pytest.approx(soft_spl(5.0, 0.2, 0.25)) and r["soft_spl_paper"] == r["soft_spl"]
+
+
+def _retyped_task_defaults(tree: ast.Module) -> list[tuple[int, object]]:
+    """(line, value) of every task number written as a literal default: argument defaults and class-body values."""
+    task = TaskConfig()
+    numbers = {task.agent_radius, task.agent_height, task.camera.height}
+    thresholds = task.success_thresholds
+    defaults: list[ast.expr] = []
+    for node in ast.walk(tree):
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+            defaults += [d for d in (*node.args.defaults, *node.args.kw_defaults) if d is not None]
+        elif isinstance(node, ast.ClassDef):
+            defaults += [s.value for s in node.body if isinstance(s, (ast.Assign, ast.AnnAssign)) and s.value]
+    found = []
+    for default in defaults:
+        for sub in ast.walk(default):
+            if isinstance(sub, ast.Constant) and isinstance(sub.value, float) and sub.value in numbers:
+                found.append((sub.lineno, sub.value))
+            elif isinstance(sub, ast.Tuple) and [getattr(e, "value", None) for e in sub.elts] == list(thresholds):
+                found.append((sub.lineno, thresholds))
+    return found
+
+
+def test_task_numbers_are_defined_only_in_the_task_config():
+    """Agent radius and height, camera height and success thresholds: defaults elsewhere derive from TaskConfig."""
+    package = Path(skena_bench.__file__).parent
+    offenders = {
+        str(path.relative_to(package)): found
+        for path in sorted(package.rglob("*.py"))
+        if path.name != "config.py" or path.parent != package
+        if (found := _retyped_task_defaults(ast.parse(path.read_text())))
+    }
+    assert offenders == {}
+    measure = EpisodeMeasure(geodesic_distance=5.0)
+    task = TaskConfig()
+    assert (measure.success_distance, measure.thresholds) == (task.success_distance, task.success_thresholds)

@@ -26,8 +26,8 @@ FAST = {"resolution": 32}
 
 def test_baselines_are_registered_entry_points():
     agents = registered_agents()
-    assert agents["random"] == "baselines.random_agent:RandomAgent"
-    assert agents["oracle"] == "baselines.oracle:OracleAgent"
+    assert agents["random"] == "skena_baselines.random_agent:RandomAgent"
+    assert agents["oracle"] == "skena_baselines.oracle:OracleAgent"
     _, info = make_agent("oracle")
     assert info.privileged and info.name == "oracle"
     # what the runner measures itself, which a results file cannot fake by a name: the code's origin and bytes
@@ -35,9 +35,17 @@ def test_baselines_are_registered_entry_points():
     assert info.source_sha256 == hashlib.sha256((REPO / "baselines" / "oracle.py").read_bytes()).hexdigest()
 
 
+def test_every_package_folder_is_installed():
+    """pyproject.toml lists the packages by hand (the baselines/ folder installs as skena_baselines)."""
+    setuptools = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {p.parent.relative_to(REPO).as_posix() for p in (REPO / "skena_bench").rglob("*.py")}
+    assert set(setuptools["packages"]) == {f.replace("/", ".") for f in folders} | {"skena_baselines"}
+    assert setuptools["package-dir"] == {"skena_baselines": "baselines"}
+
+
 def test_lookup_is_lazy():
     code = "import sys; from skena_bench.agents import registered_agents; registered_agents(); " \
-           "print('baselines.oracle' in sys.modules)"  # fmt: skip
+           "print('skena_baselines.oracle' in sys.modules)"  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "False"
 
@@ -48,7 +56,7 @@ def test_unknown_agent_suggests_names():
     with pytest.raises(AgentNotFound, match="no such agent file"):
         load_agent_class("nowhere/agent.py:Agent")
     with pytest.raises(AgentNotFound, match="has no 'Nope'"):
-        load_agent_class("baselines.oracle:Nope")
+        load_agent_class("skena_baselines.oracle:Nope")
 
 
 def fake_install(site: Path, dist: str, entry_points: dict[str, str]) -> None:

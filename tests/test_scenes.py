@@ -7,6 +7,7 @@ from scipy import ndimage
 from skena_bench.dataset import store
 from skena_bench.scenes import ApartmentConfig, Box, Mesh, NavGrid, Room, Scene, generate_apartment
 from skena_bench.scenes.procedural import ROOM_TYPES
+from tests.conftest import cube_mesh_scene
 
 SEEDS = range(24)
 # sha256 of generate_apartment(0). If this changes, the generator changed: bump
@@ -148,14 +149,6 @@ def test_newer_format_is_refused():
         Scene.from_dict(d)
 
 
-def cube_mesh_scene() -> Scene:
-    """A 1 m cube as a triangle mesh, beside one wall box."""
-    v = np.array([[x, y, z] for z in (0, 1) for y in (1, 2) for x in (1, 2)], dtype=float)
-    f = np.array([[0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5], [0, 4, 5], [0, 5, 1],
-                  [2, 3, 7], [2, 7, 6], [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3]])  # fmt: skip
-    return Scene(name="mesh", meshes=(Mesh(v, f),), walls=(Box(-0.1, -0.1, 0, 4, 0, 2),))
-
-
 def test_mesh_scene_rasterises_and_hashes():
     scene = cube_mesh_scene()
     grid = scene.navigability()
@@ -185,3 +178,14 @@ def test_mesh_scene_collides_in_pybullet():
     assert not world.collides(1.5, 0.7)
     assert world.path_collides(0.5, 1.5, 2.5, 1.5)
     world.close()
+
+
+def test_a_replaced_scene_forgets_what_the_original_remembered():
+    """``dataclasses.replace`` makes a new scene: its hash and grid are its own, not the original's."""
+    import dataclasses
+
+    scene = generate_apartment(0)
+    grid, digest = scene.navigability(), scene.content_hash()
+    fewer_walls = dataclasses.replace(scene, walls=scene.walls[:-1])
+    assert fewer_walls.content_hash() != digest and fewer_walls.navigability() is not grid
+    assert scene.memo("answer", lambda: 42) == 42 and scene.memo("answer", lambda: 0) == 42

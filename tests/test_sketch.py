@@ -12,7 +12,7 @@ from skena_bench.sketch.occupancy import denoise, occupancy_map
 from skena_bench.sketch.region import segment_rooms
 from skena_bench.sketch.route import route
 from skena_bench.sketch.user import MarkerError, find_markers, import_user_sketch, load_user_sketch
-from tests.conftest import HEIGHT, box_room, make_episode, outer_walls
+from tests.conftest import HEIGHT, box_room, make_episode, outer_walls, user_drawing
 
 
 @pytest.fixture
@@ -125,20 +125,6 @@ def test_failed_checks_are_regenerated_then_reported(three_rooms):
     ep = make_episode(three_rooms, (1.0, 3.0), 0.0, (11.0, 1.0))
     with pytest.raises(SketchQualityError, match="buried"):
         draw_sketch(three_rooms, ep, "high", config=SketchConfig(max_marker_ink=-1.0, max_attempts=3))
-
-
-def user_drawing(blue=1, purple=1, arrow=True) -> np.ndarray:
-    img = np.full((300, 400, 3), 255, np.uint8)
-    cv2.rectangle(img, (30, 30), (370, 270), (20, 20, 20), 3)
-    cv2.line(img, (200, 30), (200, 120), (20, 20, 20), 3)
-    for k in range(blue):
-        centre = (80 + 60 * k, 220)
-        cv2.circle(img, centre, 9, START_COLOR, -1)
-        if arrow:
-            cv2.arrowedLine(img, centre, (centre[0], centre[1] - 35), START_COLOR, 4)  # pointing up
-    for k in range(purple):
-        cv2.circle(img, (320 - 50 * k, 70), 9, GOAL_COLOR, -1)
-    return img
 
 
 def test_user_sketch_markers_are_found():

@@ -6,23 +6,11 @@ import numpy as np
 import pytest
 
 from skena_bench.config import TaskConfig
-from skena_bench.env import SkeNaEnv
 from skena_bench.nav import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from skena_bench.sim import World
+from skena_bench.sim.renderer import RENDERER_NAMES, Frame, Renderer, make_renderer, renderer_class
 from skena_bench.sim.world import clearance
-from tests.conftest import make_episode
-
-
-def env_at(scene, start, heading, goal, **kwargs):
-    env = SkeNaEnv(**kwargs)
-    obs, info = env.reset(seed=0, options={"episode": make_episode(scene, start, heading, goal), "scene": scene})
-    return env, obs, info
-
-
-def centre_depth(obs) -> float:
-    d = obs["depth"][..., 0]
-    h, w = d.shape
-    return float(d[h // 2 - 1 : h // 2 + 1, w // 2 - 1 : w // 2 + 1].mean())
+from tests.conftest import centre_depth, env_at
 
 
 def test_forward_toward_wall_lowers_centre_depth_by_a_step(empty_room):
@@ -109,3 +97,34 @@ def test_rgb_camera_sees_wall_colours(empty_room):
     r, g, b = rgb[60:68, 60:68].reshape(-1, 3).mean(axis=0)
     assert r > 100 and g > 100 and b < 0.5 * r  # the +x wall is yellow
     assert env.observation_space.contains(obs)
+
+
+@pytest.mark.parametrize("name", RENDERER_NAMES)
+def test_every_registered_renderer_satisfies_the_protocol(name, empty_room):
+    cls = renderer_class(name)
+    assert isinstance(cls.supports_rgb, bool) and isinstance(cls.needs_world_visuals, bool)
+    cls.check_scene(empty_room)  # every renderer draws a box room
+    try:
+        world = World(empty_room, visuals=cls.needs_world_visuals, prepare=cls.prepare_client)
+    except RuntimeError as exc:  # egl where the machine has no EGL: the clear refusal
+        assert name == "egl" and "renderer='tiny'" in str(exc)
+        return
+    renderer = make_renderer(name, world, TaskConfig().with_resolution(32).camera)
+    assert isinstance(renderer, Renderer)
+    frame = renderer.render(5.0, 3.0, 0.0, rgb=cls.supports_rgb)
+    renderer.render_raw(5.0, 3.0, 0.0)
+    renderer.close()
+    world.close()
+    assert isinstance(frame, Frame) and frame.depth.shape == (32, 32, 1) and frame.depth.dtype == np.float32
+    assert (frame.rgb is not None and frame.rgb.dtype == np.uint8) == cls.supports_rgb
+    assert frame.depth[14:18, 14:18].mean() == pytest.approx(3.0, abs=0.05)  # the +x wall, 3 m ahead
+
+
+def test_egl_refuses_a_world_built_without_its_plugin(empty_room):
+    """PyBullet's EGL plugin draws only bodies created after it was loaded: an unprepared world is refused."""
+    from skena_bench.sim.camera import EGLCamera
+
+    world = World(empty_room)
+    with pytest.raises(RuntimeError, match="prepare=EGLCamera.prepare_client"):
+        EGLCamera(world, TaskConfig().camera)
+    world.close()

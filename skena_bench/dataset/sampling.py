@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from skena_bench.dataset.episode import Episode
+from skena_bench.core import Episode
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField, shortest_path
 from skena_bench.scenes.grid import NavGrid
 from skena_bench.scenes.types import Scene
@@ -91,3 +91,39 @@ def sample_episode(
         f"no episode satisfying {c} found in scene {scene.name!r} after {max_goals} goals; "
         "the scene may be too small for these constraints"
     )
+
+
+def rule_problem(
+    grid: NavGrid, episode: Episode, constraints: EpisodeConstraints, tolerance: float = 1e-5
+) -> str | None:
+    """Why a stored episode breaks the rules ``sample_episode`` draws by on ``grid``, or None when it keeps them.
+
+    Start and goal stand on roomy navigable floor, the stored geodesic and Euclidean distances are
+    the grid's (within ``tolerance`` metres: stored values are rounded), the geodesic lies within the
+    constraints' bounds and ratio, and the rooms stored are those the shortest path crosses.
+    """
+    c = constraints
+    for name, (x, y) in (("start", episode.start_position), ("goal", episode.goal_position)):
+        row, col = grid.to_cell(x, y)
+        if not grid.is_navigable(x, y):
+            return f"the {name} {(x, y)} is not on navigable floor"
+        if grid.clearance[row, col] < grid.radius + c.min_clearance:
+            return f"the {name} {(x, y)} is closer than {c.min_clearance} m beyond the agent radius to an obstacle"
+    field = GeodesicField(grid, episode.goal_position)
+    d0 = field.distance(*episode.start_position)
+    if abs(d0 - episode.geodesic_distance) > tolerance:
+        return f"stored geodesic distance {episode.geodesic_distance:.6f} m, the grid gives {d0:.6f} m"
+    (sx, sy), (gx, gy) = episode.start_position, episode.goal_position
+    euclid = math.hypot(sx - gx, sy - gy)
+    if abs(euclid - episode.euclidean_distance) > tolerance:
+        return f"stored Euclidean distance {episode.euclidean_distance:.6f} m, the positions give {euclid:.6f} m"
+    if not c.min_geodesic <= d0 <= c.max_geodesic:
+        return f"geodesic distance {d0:.3f} m outside {c.min_geodesic}..{c.max_geodesic} m"
+    if d0 < c.min_ratio * euclid:
+        return f"geodesic / Euclidean ratio {d0 / euclid:.3f} below {c.min_ratio}"
+    rooms = rooms_along(grid, shortest_path(field, episode.start_position))
+    if rooms != episode.rooms:
+        return f"stored rooms {list(episode.rooms)}, the shortest path crosses {list(rooms)}"
+    if len(set(rooms)) < c.min_rooms:
+        return f"the shortest path crosses {len(set(rooms))} rooms, fewer than {c.min_rooms}"
+    return None

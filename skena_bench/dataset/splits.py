@@ -2,20 +2,17 @@
 
 from __future__ import annotations
 
-from skena_bench.sketch.styles import SketchStyle
+from skena_bench.core import SketchStyle
+from skena_bench.errors import InvalidArgument, did_you_mean
 
 VAL_SPLITS = ("val_seen_low", "val_seen_high", "val_unseen_low", "val_unseen_high")
 SPLITS = ("train", *VAL_SPLITS)
 
 
 def check_split(name: str) -> str:
-    """``name`` if it is a split, else a ValueError listing the splits."""
+    """``name`` if it is a split, else an InvalidArgument (a ValueError) listing the splits."""
     if name not in SPLITS:
-        import difflib
-
-        close = difflib.get_close_matches(name, SPLITS, n=1)
-        hint = f" Did you mean {close[0]!r}?" if close else ""
-        raise ValueError(f"unknown split {name!r}.{hint} Splits: {', '.join(SPLITS)}")
+        raise InvalidArgument(f"unknown split {name!r}.{did_you_mean(name, SPLITS)} Splits: {', '.join(SPLITS)}")
     return name
 
 

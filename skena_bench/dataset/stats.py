@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -17,12 +18,11 @@ DISTANCE_BINS = (5, 10, 15, 20, 25, 30)
 def dataset_stats(dataset: Dataset) -> dict[str, Any]:
     """Per split: episodes, scenes, geodesic distance histogram, rooms crossed, strokes per sketch."""
     out: dict[str, Any] = {"dataset": dataset.version, "hash": dataset.hash, "splits": {}}
-    out["scenes"] = {
-        g: sum(1 for s in dataset.manifest["scenes"].values() if s["group"] == g) for g in ("seen", "unseen")
-    }
+    out["scenes"] = {g: sum(1 for s in dataset.manifest.scenes.values() if s.group == g) for g in ("seen", "unseen")}
     for name in dataset.split_names():
-        entry = dict(dataset.manifest["splits"][name])
-        if name in VAL_SPLITS or entry.get("materialised"):
+        split = dataset.manifest.splits[name]
+        entry: dict[str, Any] = {k: v for k, v in dataclasses.asdict(split).items() if v is not None}
+        if name in VAL_SPLITS or split.materialised:
             eps = dataset.split(name).episodes
             d = np.array([e.geodesic_distance for e in eps])
             rooms = np.array([len(set(e.rooms)) for e in eps])
@@ -36,7 +36,7 @@ def dataset_stats(dataset: Dataset) -> dict[str, Any]:
                 entry["strokes_mean"] = float(strokes.mean())
                 entry["strokes_range"] = [int(strokes.min()), int(strokes.max())]
         out["splits"][name] = entry
-    out["quality"] = dataset.manifest.get("quality", {})
+    out["quality"] = dict(dataset.manifest.quality)
     return out
 
 

@@ -8,35 +8,29 @@ import os
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
-from typing import Any
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
-from skena_bench.dataset.episode import Episode
+from skena_bench.config import TaskConfig
+from skena_bench.core import Episode, sha256_file
+from skena_bench.dataset.generate import generate_episode, scene_episode_problems
+from skena_bench.dataset.manifest import (
+    DATASET_NAME,
+    DATASET_VERSION,
+    MANIFEST,
+    DatasetError,
+    Manifest,
+    dataset_hash,
+)
 from skena_bench.dataset.splits import SPLITS, check_split, episode_group, split_style
 from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
 
-DATASET_NAME = "sor-procedural"
-DATASET_VERSION = "2"
 EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
-MANIFEST = "manifest.json"
 EMBEDDED_MANIFEST_SHA256 = "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748"
 """sha256 of the embedded manifest: the one checksum the manifest cannot carry itself (rebuilds update it)."""
-
-
-def sha256_file(path: Path) -> str:
-    """Hex sha256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-class DatasetError(RuntimeError):
-    """A dataset on disk is missing, corrupt or from a newer version."""
 
 
 MISSING = "missing"
@@ -67,7 +61,7 @@ class SplitView:
     def episodes(self) -> list[Episode]:
         """The split's episodes, in order (train: the materialised list, if built)."""
         group = episode_group(self.name)
-        entry = self.dataset.manifest["episode_files"].get(group)
+        entry = self.dataset.manifest.episode_files.get(group)
         if entry is None:
             raise DatasetError(
                 f"split {self.name!r} is not materialised in {self.dataset.root}; "
@@ -85,7 +79,7 @@ class SplitView:
         return episodes
 
     def __len__(self) -> int:
-        return self.dataset.manifest["splits"][self.name]["episodes"]
+        return self.dataset.manifest.splits[self.name].episodes
 
     def sketch_image(self, episode: Episode) -> np.ndarray:
         """The shipped sketch of a val episode, uint8 (S, S, 3) RGB."""
@@ -107,36 +101,47 @@ class Dataset:
                 f"no dataset at {self.root} (missing {MANIFEST}); build one with `skena-bench dataset build`"
             )
         raw = path.read_bytes()
-        self.manifest: dict[str, Any] = json.loads(raw)
+        self.manifest = Manifest.from_bytes(raw, path)
         self._manifest_sha256 = hashlib.sha256(raw).hexdigest()
-        version = str(self.manifest.get("version"))
-        if version != DATASET_VERSION:
-            raise DatasetError(
-                f"{path} is dataset version {version}; this skena-bench reads version {DATASET_VERSION}. "
-                "Upgrade skena-bench or rebuild the dataset."
-            )
         self._scenes: dict[str, Scene] = {}
+        self._views: dict[str, SplitView] = {}
 
     @property
     def version(self) -> str:
         """The versioned dataset name, e.g. ``sor-procedural-v2``."""
-        return f"{self.manifest['name']}-v{self.manifest['version']}"
+        return f"{self.manifest.name}-v{self.manifest.version}"
 
     @property
     def hash(self) -> str:
         """sha256 over every file checksum and scene hash: identifies the dataset's content."""
-        return self.manifest["dataset_hash"]
+        return self.manifest.dataset_hash
 
     def split(self, name: str) -> SplitView:
         """One split by name."""
         check_split(name)
-        if name not in self.manifest["splits"]:
+        if name not in self.manifest.splits:
             raise DatasetError(f"split {name!r} is not in the dataset at {self.root}")
-        return SplitView(self, name)
+        if name not in self._views:
+            self._views[name] = SplitView(self, name)
+        return self._views[name]
 
     def split_names(self) -> list[str]:
         """Splits present, in the canonical order."""
-        return [s for s in SPLITS if s in self.manifest["splits"]]
+        return [s for s in SPLITS if s in self.manifest.splits]
+
+    def train_episode(self, index: int) -> Episode:
+        """Train episode ``index``: the stored one when train is materialised, else generated on demand.
+
+        On-demand episodes come from the manifest's full build config in the dataset's own scenes, so
+        they are the episodes a build with ``--train-episodes`` would have stored (up to the 6-decimal
+        rounding of stored numbers). Raises ValueError for an index outside the split.
+        """
+        total = len(self.split("train"))
+        if not 0 <= index < total:
+            raise ValueError(f"train episode index {index} is outside 0..{total - 1}")
+        if self.manifest.splits["train"].materialised:
+            return self.split("train").episodes[index]
+        return generate_episode(self.manifest.config, "train", index, scene_of=self._scene_of_seed)
 
     def scene(self, scene_id: str) -> Scene:
         """A scene of the dataset, regenerated from its seed and checked against the shipped hash.
@@ -147,19 +152,25 @@ class Dataset:
         (``skena_bench.scenes.types``), so a cached and a regenerated scene give the same grid, byte for byte.
         """
         if scene_id not in self._scenes:
-            entry = self.manifest["scenes"].get(scene_id)
+            entry = self.manifest.scenes.get(scene_id)
             if entry is None:
                 raise DatasetError(f"scene {scene_id!r} is not part of {self.version}")
-            scene = _cached_scene(entry["content_hash"]) or generate_apartment(entry["seed"])
-            if scene.content_hash() != entry["content_hash"]:
+            scene = _cached_scene(entry.content_hash) or generate_apartment(entry.seed)
+            if scene.content_hash() != entry.content_hash:
                 raise DatasetError(
                     f"scene {scene_id} regenerated with hash {scene.content_hash()[:12]}..., the dataset "
-                    f"expects {entry['content_hash'][:12]}...: this skena-bench's scene generator differs from "
+                    f"expects {entry.content_hash[:12]}...: this skena-bench's scene generator differs from "
                     "the one that built the dataset"
                 )
             _cache_scene(scene)
             self._scenes[scene_id] = scene
         return self._scenes[scene_id]
+
+    def _scene_of_seed(self, seed: int) -> Scene:
+        for scene_id, entry in self.manifest.scenes.items():
+            if entry.seed == seed:
+                return self.scene(scene_id)
+        raise DatasetError(f"no scene of seed {seed} in {self.version}; its manifest's config and scenes disagree")
 
     def check_split(self, name: str) -> SplitCheck:
         """The hash of the files split ``name`` reads, as they are on disk, and which of them were modified.
@@ -172,8 +183,8 @@ class Dataset:
             episodes = len(self.split(name))
         except ValueError as err:
             raise DatasetError(str(err)) from None
-        files = self.manifest["files"]
-        episode_file = self.manifest["episode_files"].get(episode_group(name))
+        files = self.manifest.files
+        episode_file = self.manifest.episode_files.get(episode_group(name))
         rels = [episode_file] if episode_file is not None else []
         if split_style(name) is not None:
             rels += [rel for rel in files if rel.startswith(f"sketches/{name}/")]
@@ -193,20 +204,22 @@ class Dataset:
         """Why the loaded manifest cannot be trusted, or None when it can."""
         if self.root.resolve() == EMBEDDED_ROOT and self._manifest_sha256 != EMBEDDED_MANIFEST_SHA256:
             return f"checksum mismatch for {self.root / MANIFEST}: not the manifest this release ships"
-        if dataset_hash(self.manifest) != self.hash:
+        if dataset_hash(self.manifest.files, self.manifest.scenes) != self.hash:
             return f"{self.root / MANIFEST}: dataset_hash does not match its file list"
         return None
 
-    def verify(self) -> list[str]:
+    def verify(self, deep: bool = False, progress: bool = False) -> list[str]:
         """Check the manifest, every file's sha256 and the dataset hash; the list of files checked.
 
-        Raises ``DatasetError`` naming the manifest or the first file that is missing or differs.
+        With ``deep``, also every stored episode against the episode rules (``episode_problems``).
+        Raises ``DatasetError`` naming the manifest, the first file that is missing or differs, or
+        every episode that breaks a rule. ``progress`` shows a bar over the episodes.
         """
         problem = self._manifest_problem()
         if problem is not None:
             raise DatasetError(problem)
         checked = []
-        for rel, expected in sorted(self.manifest["files"].items()):
+        for rel, expected in sorted(self.manifest.files.items()):
             path = self.root / rel
             if not path.is_file():
                 raise DatasetError(f"missing file {path}")
@@ -214,7 +227,58 @@ class Dataset:
             if actual != expected:
                 raise DatasetError(f"checksum mismatch for {path}: sha256 {actual}, manifest says {expected}")
             checked.append(rel)
+        if deep:
+            episodes = self.stored_episodes()
+            problems = self.episode_problems(episodes, progress=progress)
+            if problems:
+                listed = "; ".join(problems[:10]) + (f"; and {len(problems) - 10} more" if len(problems) > 10 else "")
+                raise DatasetError(
+                    f"{len(problems)} of {len(episodes)} stored episodes of {self.root} break the episode rules: "
+                    f"{listed}"
+                )
         return checked
+
+    def stored_episodes(self) -> list[Episode]:
+        """Every stored episode once: each val episode list (shared by its two styles) and a materialised train."""
+        episodes: list[Episode] = []
+        groups = set()
+        for name in self.split_names():
+            group = episode_group(name)
+            if group in self.manifest.episode_files and group not in groups:
+                groups.add(group)
+                episodes += self.split(name).episodes
+        return episodes
+
+    def episode_problems(self, episodes: list[Episode], progress: bool = False) -> list[str]:
+        """``"<episode id>: <what is wrong>"`` for each episode that breaks a rule of this dataset, in order.
+
+        The rules: the episode's scene is in the dataset, unseen exactly when the episode is val_unseen;
+        start and goal on roomy navigable floor; the stored d0 is the geodesic on the scene's grid and
+        lies within the manifest's constraints (distance, geodesic/Euclidean ratio, rooms crossed); the
+        shortest-path expert reaches the goal in the PyBullet world.
+        """
+        task, constraints = TaskConfig(), self.manifest.config.constraints
+        by_scene: dict[str, list[int]] = {}
+        for i, episode in enumerate(episodes):
+            by_scene.setdefault(episode.scene_id, []).append(i)
+        problems: dict[int, str] = {}
+        bar = tqdm(total=len(episodes), desc="episodes", unit="ep", disable=not progress)
+        for scene_id, indices in by_scene.items():
+            entry = self.manifest.scenes.get(scene_id)
+            if entry is None:
+                problems.update((i, f"scene {scene_id!r} is not part of {self.version}") for i in indices)
+                bar.update(len(indices))
+                continue
+            unseen = [(episodes[i].split or "").startswith("val_unseen") for i in indices]
+            found = scene_episode_problems(self.scene(scene_id), [episodes[i] for i in indices], constraints, task)
+            for i, is_unseen, problem in zip(indices, unseen, found):
+                if is_unseen != (entry.group == "unseen"):
+                    problem = f"a {'val_unseen' if is_unseen else 'seen-split'} episode in {entry.group} scene"
+                if problem is not None:
+                    problems[i] = problem
+            bar.update(len(indices))
+        bar.close()
+        return [f"{episodes[i].episode_id}: {problems[i]}" for i in sorted(problems)]
 
 
 def scene_cache_dir() -> Path:
@@ -243,13 +307,3 @@ def _cache_scene(scene: Scene) -> None:
         os.replace(tmp, path)
     except OSError:
         pass  # a read-only home only costs regeneration time
-
-
-def dataset_hash(manifest: dict[str, Any]) -> str:
-    """sha256 of the sorted file checksums and scene hashes."""
-    h = hashlib.sha256()
-    for rel, digest in sorted(manifest["files"].items()):
-        h.update(f"{rel}:{digest}\n".encode())
-    for scene_id, entry in sorted(manifest["scenes"].items()):
-        h.update(f"{scene_id}:{entry['content_hash']}\n".encode())
-    return h.hexdigest()

@@ -8,7 +8,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from skena_bench.dataset.episode import file_stem
+from skena_bench.core import file_stem
 from skena_bench.env import SkeNaEnv
 
 

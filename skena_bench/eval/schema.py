@@ -20,6 +20,8 @@ from typing import Any, TypedDict
 import jsonschema
 
 from skena_bench import metrics
+from skena_bench.config import TaskConfig
+from skena_bench.errors import UserError
 
 SCHEMA_VERSION = 2
 SCHEMA_FILE = Path(__file__).with_name("results.schema.json")
@@ -105,16 +107,27 @@ class _RunOptional(TypedDict, total=False):
     episode_timeout: float | None  # seconds one episode may take; None for no limit
     allow_modified_data: bool  # whether data not matching the manifest was allowed
     migrated_from: int  # schema_version the file was migrated from (pre-release files)
+    backend: str  # where the episodes were played (local, ...)
 
 
 class RunBlock(_RunOptional):
     seed: int  # base seed of the run
 
 
+class BenchmarkBlock(TypedDict):
+    name: str  # "skena-bench"
+    version: str  # the skena-bench version that wrote the file
+
+
+class TaskBlock(TypedDict):
+    version: str  # the task version; results of different versions are never ranked together
+    config: dict[str, Any]  # the full TaskConfig (TaskConfig.to_dict)
+
+
 class ResultsFile(TypedDict):
     schema_version: int  # version of this layout
-    benchmark: dict[str, str]  # {"name": "skena-bench", "version": ...}
-    task: dict[str, Any]  # {"version": "1", "config": full TaskConfig}
+    benchmark: BenchmarkBlock  # who wrote the file
+    task: TaskBlock  # what an episode means
     dataset: DatasetBlock  # what data was evaluated on
     split: str  # the split evaluated
     agent: AgentBlock  # who was evaluated
@@ -126,7 +139,7 @@ class ResultsFile(TypedDict):
     episodes: list[EpisodeRecord]  # one record per episode, in split order
 
 
-class SchemaError(ValueError):
+class SchemaError(UserError, ValueError):
     """A results file that is not valid, or from a newer skena-bench."""
 
 
@@ -287,7 +300,7 @@ def _check_records(data: ResultsFile) -> None:
     """Every record agrees with the metric formulas; episode ids and indices are unique. SchemaError otherwise."""
     config = data["task"]["config"]
     records = data["episodes"]
-    success_distance = float(config.get("success_distance", 1.0))
+    success_distance = float(config.get("success_distance", TaskConfig().success_distance))
     thresholds = _thresholds(config, records[0])
     first_of: dict[tuple[str, object], int] = {}
     for i, record in enumerate(records):

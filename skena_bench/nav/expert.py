@@ -7,10 +7,9 @@ import math
 from collections.abc import Callable
 
 from skena_bench.config import TaskConfig
+from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.nav.geodesic import GeodesicField
 from skena_bench.scenes.grid import NavGrid
-
-STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 
 
 def segment_surely_free(grid: NavGrid, x0: float, y0: float, x1: float, y1: float) -> bool:

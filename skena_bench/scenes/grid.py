@@ -5,12 +5,18 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 from scipy import ndimage
 
-from skena_bench.scenes.types import Scene
+from skena_bench.config import TaskConfig
+
+if TYPE_CHECKING:  # the grid is computed from a Scene, and Scene.navigability calls this module
+    from skena_bench.scenes.types import Scene
+
+_TASK = TaskConfig()
 
 FLOOR_CLEARANCE = 0.02
 """Geometry lying entirely below this height (floor tiles, rugs) does not block the agent."""
@@ -158,7 +164,12 @@ def room_id_raster(scene: Scene, shape: tuple[int, int], x0: float, y0: float, c
     return ids
 
 
-def navigability_grid(scene: Scene, radius: float = 0.18, cell: float = 0.05, height: float = 0.88) -> NavGrid:
+def navigability_grid(
+    scene: Scene,
+    radius: float = _TASK.agent_radius,
+    cell: float = _TASK.grid_cell,
+    height: float = _TASK.agent_height,
+) -> NavGrid:
     """The scene's navigability grid: free space at agent height eroded by the agent radius.
 
     Conservative by construction, so a grid-navigable cell centre is collision-free

@@ -21,9 +21,11 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from skena_bench.config import TaskConfig
 from skena_bench.scenes.types import Box, Color, Room, Scene
 
 GENERATOR_VERSION = 1
+_TASK = TaskConfig()
 ROOM_TYPES = (
     "living room",
     "kitchen",
@@ -72,12 +74,13 @@ class ApartmentConfig:
             raise ValueError(f"rooms range {self.rooms} must satisfy 2 <= min <= max")
         if not 0 < self.floor_area[0] <= self.floor_area[1]:
             raise ValueError(f"floor_area range {self.floor_area} is invalid")
-        if self.door_width[0] < 2 * 0.18 + 0.1:
-            raise ValueError("doors narrower than 0.46 m would block a 0.18 m-radius agent")
+        narrowest = 2 * _TASK.agent_radius + 0.1
+        if self.door_width[0] < narrowest:
+            raise ValueError(f"doors narrower than {narrowest:g} m would block a {_TASK.agent_radius} m-radius agent")
 
 
 # (label, length along the wall, depth, height, free_standing); ranges are (lo, hi).
-# Heights below 0.88 m stay under the camera, those above it are seen as walls.
+# Heights below the camera (TaskConfig.camera.height) stay under it, those above it are seen as walls.
 _Furniture = tuple[str, tuple[float, float], tuple[float, float], tuple[float, float], bool]
 FURNITURE: dict[str, tuple[_Furniture, ...]] = {
     "living room": (
@@ -421,7 +424,7 @@ class _Furnisher:
     """Places furniture boxes one by one, keeping every doorway reachable at agent radius."""
 
     CELL = 0.1
-    RADIUS = 0.18 + 0.03
+    RADIUS = _TASK.agent_radius + 0.03
 
     def __init__(self, rects: list[_Rect], walls: list[Footprint], doors: list[_Door]):
         self.rects, self.doors = rects, doors

@@ -15,15 +15,20 @@ from __future__ import annotations
 import gzip
 import hashlib
 import json
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
+
+from skena_bench.config import TaskConfig
 
 if TYPE_CHECKING:
     from skena_bench.scenes.grid import NavGrid
 
+_TASK = TaskConfig()
+T = TypeVar("T")
 Color = tuple[float, float, float]
 SCENE_FORMAT_VERSION = 1
 
@@ -204,7 +209,18 @@ class Scene:
     ceiling_color: Color = (0.95, 0.95, 0.95)
     source: dict[str, Any] = field(default_factory=dict)
     """Where the scene came from, e.g. ``{"generator": "procedural", "seed": 17}``."""
-    _cache: dict[Any, Any] = field(default_factory=dict, repr=False, compare=False)
+    _memo: dict[Any, Any] = field(default_factory=dict, init=False, repr=False, compare=False)
+    """Values derived from this scene (see ``memo``); not an argument, so ``dataclasses.replace`` starts afresh."""
+
+    def memo(self, key: Hashable, compute: Callable[[], T]) -> T:
+        """``compute()``, computed the first time ``key`` is asked for, then remembered on this scene.
+
+        For values that depend on the scene's geometry alone (grids, layouts, the hash): a scene is
+        immutable, so they never go stale. Pick keys that name the computation and its parameters.
+        """
+        if key not in self._memo:
+            self._memo[key] = compute()
+        return self._memo[key]
 
     def __post_init__(self) -> None:
         # Boxes, rooms and meshes snap themselves; the scene's own numbers follow the same lattice.
@@ -244,14 +260,14 @@ class Scene:
                 return room
         raise KeyError(f"scene {self.name!r} has no room {room_id}")
 
-    def navigability(self, radius: float = 0.18, cell: float = 0.05, height: float = 0.88) -> NavGrid:
+    def navigability(
+        self, radius: float = _TASK.agent_radius, cell: float = _TASK.grid_cell, height: float = _TASK.agent_height
+    ) -> NavGrid:
         """The navigability grid for an agent of this radius and height (computed once, then cached)."""
         from skena_bench.scenes.grid import navigability_grid
 
         key = ("nav", round(radius, 6), round(cell, 6), round(height, 6))
-        if key not in self._cache:
-            self._cache[key] = navigability_grid(self, radius=radius, cell=cell, height=height)
-        return self._cache[key]
+        return self.memo(key, lambda: navigability_grid(self, radius=radius, cell=cell, height=height))
 
     # -- serialisation -------------------------------------------------
     def to_dict(self) -> dict[str, Any]:
@@ -290,12 +306,13 @@ class Scene:
 
     def content_hash(self) -> str:
         """sha256 of the canonical serialisation: equal for equal scenes on any machine."""
-        if "hash" not in self._cache:
+
+        def digest() -> str:
             d = self.to_dict()
             d["meshes"] = [m.digest() for m in self.meshes]
-            canonical = json.dumps(d, sort_keys=True, separators=(",", ":"))
-            self._cache["hash"] = hashlib.sha256(canonical.encode()).hexdigest()
-        return self._cache["hash"]
+            return hashlib.sha256(json.dumps(d, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+        return self.memo("hash", digest)
 
     def save(self, path: str | Path) -> Path:
         """Write the scene as JSON (gzip-compressed when the name ends in .gz)."""

@@ -11,12 +11,18 @@ at a small fraction of its cost.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from skena_bench.config import CameraConfig
+from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.types import Scene
+from skena_bench.sim.renderer import Frame
+
+if TYPE_CHECKING:
+    from skena_bench.sim.world import World
 
 
 @njit(cache=True, inline="always")
@@ -91,16 +97,13 @@ def _raycast(boxes, cx, cy, cos_y, sin_y, a_cols, s_rows, cam_h, ceil_h, near, f
 
 
 class FastDepthCamera:
-    """Depth by column ray casting; the same interface as ``Camera`` for depth (no RGB)."""
+    """Depth by column ray casting, for scenes of vertical boxes only; a ``Renderer`` without RGB."""
 
-    renderer = "fast"
+    supports_rgb = False
+    needs_world_visuals = False  # it reads the Scene's boxes, not PyBullet's bodies
 
-    def __init__(self, scene: Scene, config: CameraConfig):
-        if not scene.is_extruded:
-            raise ValueError(
-                f"renderer='fast' draws only scenes built from vertical boxes; scene {scene.name!r} has "
-                f"{len(scene.meshes)} triangle mesh(es). Use renderer='tiny' for imported meshes."
-            )
+    def __init__(self, world: World, config: CameraConfig):
+        scene = world.scene
         self.config = config
         boxes = [(b.x0, b.y0, b.x1, b.y1, b.z0, b.z1) for b in (*scene.walls, *scene.obstacles)]
         self._boxes = np.ascontiguousarray(np.array(boxes, dtype=np.float64).reshape(-1, 6))
@@ -111,18 +114,33 @@ class FastDepthCamera:
         self._a_cols = (np.arange(config.width) - config.width / 2) / f
         self._s_rows = (config.image_height / 2 - 1 - np.arange(config.image_height)) / f
 
+    @staticmethod
+    def prepare_client(client) -> None:
+        """The ray caster reads the Scene, not the PyBullet client: nothing to load."""
+
+    @staticmethod
+    def check_scene(scene: Scene) -> None:
+        """An ``InvalidArgument`` (a ValueError) unless ``scene`` is made only of boxes (no triangle meshes)."""
+        if not scene.is_extruded:
+            raise InvalidArgument(
+                f"renderer='fast' draws only scenes built from vertical boxes; scene {scene.name!r} has "
+                f"{len(scene.meshes)} triangle mesh(es). Use renderer='tiny' for imported meshes."
+            )
+
     def render_raw(self, x: float, y: float, yaw: float) -> np.ndarray:
-        """z-depth in metres, already clipped to the task's range, float32 (H, W, 1): what a benchmark times."""
+        """One frame as the ray caster draws it, z-depth in metres clipped to the task's range, float32 (H, W, 1):
+        the cost a benchmark measures."""
         cam = self.config
         out = np.empty((cam.image_height, cam.width, 1), dtype=np.float32)
         _raycast(self._boxes, float(x), float(y), math.cos(yaw), math.sin(yaw), self._a_cols, self._s_rows,
                  cam.height, self._ceiling, cam.min_depth, cam.max_depth, out[..., 0])  # fmt: skip
         return out
 
-    def render(self, x: float, y: float, yaw: float, rgb: bool = False):
-        """Depth in metres clipped per the task, as a ``Frame``."""
-        from skena_bench.sim.camera import Frame
-
+    def render(self, x: float, y: float, yaw: float, rgb: bool = False) -> Frame:
+        """Depth in metres clipped per the task, as a ``Frame``; an ``InvalidArgument`` when asked for RGB."""
         if rgb:
-            raise ValueError("renderer='fast' renders depth only; use renderer='tiny' for RGB")
+            raise InvalidArgument("renderer='fast' renders depth only; use renderer='tiny' for RGB")
         return Frame(depth=self.render_raw(x, y, yaw), rgb=None)
+
+    def close(self) -> None:
+        """Nothing to free."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import math
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -24,11 +26,23 @@ _FLOOR_THICKNESS = 0.02
 class World:
     """A scene loaded into its own PyBullet client, with the agent's body in it."""
 
-    def __init__(self, scene: Scene, task: TaskConfig | None = None, visuals: bool = True):
+    def __init__(
+        self,
+        scene: Scene,
+        task: TaskConfig | None = None,
+        visuals: bool = True,
+        prepare: Callable[[Any], None] | None = None,
+    ):
+        """``visuals``: build the coloured visual bodies PyBullet's cameras draw; ``prepare(client)`` runs on the
+        new client before any body is built (a renderer's ``prepare_client``)."""
         self.scene = scene
         self.task = task or TaskConfig()
         self.client = connect_direct()
         self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+        self.prepared_by = prepare
+        """The ``prepare`` the world was built with (a renderer can check it was its own)."""
+        if prepare is not None:
+            prepare(self.client)
         self._static_body = self._build_colliders()
         if visuals:  # only PyBullet's own cameras need them; the fast renderer reads the Scene
             self._build_visuals()

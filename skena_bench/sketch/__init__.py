@@ -1,8 +1,8 @@
 """The sketch pipeline: occupancy -> layout -> route region -> low/high style -> markers -> checks."""
 
+from skena_bench.core import SketchStyle
 from skena_bench.sketch.markers import GOAL_COLOR, START_COLOR
 from skena_bench.sketch.pipeline import Sketch, SketchConfig, SketchQualityError, SketchStages, draw_sketch, stages
-from skena_bench.sketch.styles import SketchStyle
 
 __all__ = [
     "GOAL_COLOR",

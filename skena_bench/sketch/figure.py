@@ -6,11 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from skena_bench.dataset.episode import Episode
+from skena_bench.core import Episode, SketchStyle
 from skena_bench.plotting import pyplot, save_figure
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.pipeline import SketchConfig, draw_sketch, stages
-from skena_bench.sketch.styles import SketchStyle
 
 
 def pipeline_figure(scene: Scene, episode: Episode, out: str | Path, seed: int = 0, config: SketchConfig | None = None):

@@ -11,8 +11,11 @@ from dataclasses import dataclass, replace
 import numpy as np
 from scipy import ndimage
 
+from skena_bench.config import TaskConfig
 from skena_bench.scenes.grid import FLOOR_CLEARANCE, occupancy_slice
 from skena_bench.scenes.types import Scene
+
+_TASK = TaskConfig()
 
 
 @dataclass(frozen=True, eq=False)
@@ -39,7 +42,7 @@ class OccupancyMap:
         return 0 <= r < self.free.shape[0] and 0 <= c < self.free.shape[1] and bool(self.free[r, c])
 
 
-def occupancy_map(scene: Scene, cell: float = 0.05, height: float = 0.88) -> OccupancyMap:
+def occupancy_map(scene: Scene, cell: float = _TASK.grid_cell, height: float = _TASK.agent_height) -> OccupancyMap:
     """Free floor at agent height: inside the rooms (when the scene has rooms) and clear of geometry."""
     occupied, inside, x0, y0 = occupancy_slice(scene, cell, FLOOR_CLEARANCE, height)
     return OccupancyMap(free=inside & ~occupied, x0=x0, y0=y0, cell=cell)

@@ -9,18 +9,21 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from skena_bench.dataset.episode import Episode
+from skena_bench.config import TaskConfig
+from skena_bench.core import Episode, SketchStyle
+from skena_bench.errors import UserError
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers, marker_radius
 from skena_bench.sketch.occupancy import DenoiseConfig, OccupancyMap, denoise, occupancy_map
 from skena_bench.sketch.region import RouteRegion, route_region
 from skena_bench.sketch.route import route
 from skena_bench.sketch.strokes import FreehandStyle, draw_strokes, plan_strokes
-from skena_bench.sketch.styles import HighStyle, LowStyle, SketchStyle, draw_low, free_polygons, wall_pieces
+from skena_bench.sketch.styles import HighStyle, LowStyle, draw_low, free_polygons, wall_pieces
 from skena_bench.sketch.transform import CanvasTransform, Distortion, distorted, similarity
 
 PIPELINE_VERSION = 1
 """Bump when the pipeline's output changes for the same inputs (datasets record it)."""
+_TASK = TaskConfig()
 
 
 @dataclass(frozen=True)
@@ -29,11 +32,11 @@ class SketchConfig:
 
     size: int = 256
     """Side of the square sketch, pixels."""
-    cell: float = 0.05
+    cell: float = _TASK.grid_cell
     """Occupancy cell size, metres."""
-    agent_height: float = 0.88
+    agent_height: float = _TASK.agent_height
     """Height of the occupancy slab, metres."""
-    agent_radius: float = 0.18
+    agent_radius: float = _TASK.agent_radius
     """Radius the A* route keeps from walls, metres."""
     denoise: DenoiseConfig = field(default_factory=DenoiseConfig)
     low: LowStyle = field(default_factory=LowStyle)
@@ -78,17 +81,19 @@ class SketchStages:
     region: RouteRegion
 
 
-class SketchQualityError(RuntimeError):
+class SketchQualityError(UserError, RuntimeError):
     """No drawing of this episode passed the quality checks."""
 
 
 def layout_of(scene: Scene, config: SketchConfig) -> tuple[OccupancyMap, OccupancyMap]:
     """(occupancy, denoised layout) of a scene, computed once per scene and config."""
     key = ("sketch-layout", config.cell, config.agent_height, config.denoise)
-    if key not in scene._cache:
+
+    def compute() -> tuple[OccupancyMap, OccupancyMap]:
         occ = occupancy_map(scene, config.cell, config.agent_height)
-        scene._cache[key] = (occ, denoise(occ, config.denoise))
-    return scene._cache[key]
+        return occ, denoise(occ, config.denoise)
+
+    return scene.memo(key, compute)
 
 
 def stages(scene: Scene, episode: Episode, config: SketchConfig | None = None) -> SketchStages:

@@ -8,8 +8,10 @@ import math
 import numpy as np
 from scipy import ndimage
 
+from skena_bench.config import TaskConfig
 from skena_bench.sketch.occupancy import OccupancyMap
 
+_TASK = TaskConfig()
 _SQRT2 = math.sqrt(2.0)
 _MOVES = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0)] + [(dr, dc, _SQRT2) for dr in (-1, 1) for dc in (-1, 1)]
 
@@ -57,7 +59,10 @@ def astar(passable: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -
 
 
 def route(
-    layout: OccupancyMap, start: tuple[float, float], goal: tuple[float, float], radius: float = 0.18
+    layout: OccupancyMap,
+    start: tuple[float, float],
+    goal: tuple[float, float],
+    radius: float = _TASK.agent_radius,
 ) -> np.ndarray:
     """World polyline (N, 2) of the A* route through the layout for an agent of ``radius``.
 

@@ -9,7 +9,6 @@ stubs shorter than a hand would bother with are left out.
 
 from __future__ import annotations
 
-import enum
 import math
 from dataclasses import dataclass
 
@@ -22,13 +21,6 @@ from skena_bench.sketch.region import RouteRegion
 from skena_bench.sketch.transform import CanvasTransform
 
 INK = (30, 30, 30)
-
-
-class SketchStyle(str, enum.Enum):
-    """Abstraction level of a sketch."""
-
-    LOW = "low"
-    HIGH = "high"
 
 
 @dataclass(frozen=True)

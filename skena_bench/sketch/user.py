@@ -11,11 +11,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from skena_bench.dataset.episode import file_stem
+from skena_bench.core import file_stem
+from skena_bench.errors import UserError
 from skena_bench.sketch.markers import GOAL_COLOR, START_COLOR
 
 
-class MarkerError(ValueError):
+class MarkerError(UserError, ValueError):
     """A user sketch's markers are missing or ambiguous."""
 
 
@@ -128,7 +129,7 @@ def import_user_sketch(
     as given is copied beside the stored sketch. Returns the path of the stored metadata.
     """
     if not 16 <= size <= 1024:
-        raise ValueError(f"size={size} must lie in 16..1024, like the env's sketch_size")
+        raise MarkerError(f"size={size} must lie in 16..1024, like the env's sketch_size")
     path = Path(image_path)
     rgb = read_drawing(path)
     h, w = rgb.shape[:2]

@@ -1,9 +1,55 @@
-"""The episode type shared by the environment, the dataset and the runner."""
+"""The value types every layer shares: actions, episodes, sketch styles, file hashes.
+
+The base layer, beside ``config.py``: no simulator, no scene, no drawing, so scenes,
+sketches, the dataset, the env and the runner can all use these without importing
+each other.
+"""
 
 from __future__ import annotations
 
+import enum
+import hashlib
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
+
+import numpy as np
+
+STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
+"""The SkeNa actions (SPEC section 1)."""
+ACTION_NAMES = {STOP: "STOP", MOVE_FORWARD: "MOVE_FORWARD", TURN_LEFT: "TURN_LEFT", TURN_RIGHT: "TURN_RIGHT"}
+
+
+def as_action(value: Any) -> int | None:
+    """``value`` as a SkeNa action (an integral scalar 0..3), or None when it is not one."""
+    if isinstance(value, (int, np.integer)) and not isinstance(value, bool):
+        a = int(value)
+    elif isinstance(value, (bool, str, bytes)) or np.ndim(value) != 0:
+        return None
+    else:
+        try:
+            a = int(value)
+            if float(value) != a:
+                return None
+        except (TypeError, ValueError, OverflowError):
+            return None
+    return a if a in ACTION_NAMES else None
+
+
+class SketchStyle(str, enum.Enum):
+    """Abstraction level of a sketch."""
+
+    LOW = "low"
+    HIGH = "high"
+
+
+def sha256_file(path: Path) -> str:
+    """Hex sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def file_stem(episode_id: str) -> str:

@@ -1,0 +1,163 @@
+"""Drawing the episodes of a SoR-procedural build: which scene, which random stream, which checks.
+
+Every episode is a pure function of (dataset config, split group, index): the builder draws the
+val episodes (and their sketches) through ``episode_draws``, and a built dataset regenerates its
+train episodes on demand through the same function, so the two never drift apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skena_bench.config import TaskConfig
+from skena_bench.core import Episode
+from skena_bench.dataset.sampling import (
+    SEEN_SCENE_SEEDS,
+    UNSEEN_SCENE_SEEDS,
+    EpisodeConstraints,
+    rule_problem,
+    sample_episode,
+)
+from skena_bench.nav.expert import ShortestPathExpert
+from skena_bench.nav.geodesic import GeodesicField
+from skena_bench.scenes.procedural import cached_apartment
+from skena_bench.scenes.types import Scene
+from skena_bench.sim.world import World
+from skena_bench.sketch.pipeline import SketchConfig
+
+GROUP_CODES = {"val_seen": 1, "val_unseen": 2, "train": 3}
+"""Each episode list draws from its own random stream."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """What a SoR-procedural build contains."""
+
+    seed: int = 0
+    """Root seed of every episode draw."""
+    seen_scenes: tuple[int, ...] = SEEN_SCENE_SEEDS
+    """Scene seeds for train and val_seen."""
+    unseen_scenes: tuple[int, ...] = UNSEEN_SCENE_SEEDS
+    """Scene seeds for val_unseen only."""
+    val_episodes: int = 400
+    """Episodes per val split (each drawn in both styles)."""
+    train_episodes: int = 54_000
+    """Size of the train split (generated on demand unless materialised)."""
+    constraints: EpisodeConstraints = field(default_factory=EpisodeConstraints)
+    """What makes a start-goal pair a valid episode (distances, rooms crossed, ratio)."""
+    sketch: SketchConfig = field(default_factory=SketchConfig)
+    """Every knob of the sketch pipeline the val sketches are drawn with."""
+    max_redraws: int = 20
+    """Episodes redrawn per index when sampling, solving or sketching fails, before the build stops."""
+
+    def __post_init__(self) -> None:
+        if set(self.seen_scenes) & set(self.unseen_scenes):
+            raise ValueError("a scene cannot be both seen and unseen")
+        if not self.seen_scenes or not self.unseen_scenes:
+            raise ValueError("a dataset needs at least one seen and one unseen scene")
+
+    @classmethod
+    def with_scene_count(cls, total: int, **kwargs: Any) -> DatasetConfig:
+        """The default seeds cut down (or extended) to ``total`` scenes, split 60:11 as in the paper."""
+        if total < 2:
+            raise ValueError("--scenes needs at least 2 (one seen, one unseen)")
+        unseen = max(1, round(total * 11 / 71))
+        seen = total - unseen
+        return cls(
+            seen_scenes=tuple(range(seen)),
+            unseen_scenes=tuple(UNSEEN_SCENE_SEEDS[0] + k for k in range(unseen)),
+            **kwargs,
+        )
+
+    def scene_seeds(self, group: str) -> tuple[int, ...]:
+        """The scene seeds an episode list draws from (val_unseen: the unseen ones; train, val_seen: the seen)."""
+        return self.unseen_scenes if group == "val_unseen" else self.seen_scenes
+
+    def scene_seed(self, group: str, index: int) -> int:
+        """The seed of the scene episode ``index`` of ``group`` lies in (the scenes taken in turn)."""
+        seeds = self.scene_seeds(group)
+        return seeds[index % len(seeds)]
+
+
+def expert_solves(scene: Scene, episode: Episode, task: TaskConfig, world: World | None = None) -> bool:
+    """Whether the shortest-path expert's plan reaches the goal from the start within the step limit.
+
+    The plan's moves are checked in the PyBullet world, exactly as the env will check them.
+    """
+    grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
+    field_ = GeodesicField(grid, episode.goal_position)
+    own = world is None
+    world = world or World(scene, task, visuals=False)
+    try:
+        can_move = lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1)  # noqa: E731
+        plan = ShortestPathExpert(grid, task, can_move=can_move).plan(
+            field_, *episode.start_position, episode.start_heading
+        )
+    finally:
+        if own:
+            world.close()
+    return 0 < len(plan) < task.max_steps
+
+
+def episode_draws(
+    config: DatasetConfig,
+    group: str,
+    index: int,
+    counts: Counter | None = None,
+    scene_of: Callable[[int], Scene] = cached_apartment,
+) -> Iterator[Episode]:
+    """Expert-solvable draws of episode ``index`` of ``group``, one per attempt, in a fixed order.
+
+    The first draw is the episode unless the caller rejects it (the builder does when its sketch
+    fails the quality checks) and asks for the next. Raises RuntimeError after ``config.max_redraws``
+    attempts. ``counts`` tallies the draws the expert could not solve; ``scene_of`` turns a scene
+    seed into its scene (a dataset passes its own, checksum-checked scenes).
+    """
+    scene = scene_of(config.scene_seed(group, index))
+    task = TaskConfig()
+    grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
+    counts = counts if counts is not None else Counter()
+    for attempt in range(config.max_redraws):
+        rng = np.random.default_rng([config.seed, GROUP_CODES[group], index, attempt])
+        episode = sample_episode(scene, grid, rng, f"{group}-{index:05d}", config.constraints)
+        episode = dataclasses.replace(episode, split=group)
+        if not expert_solves(scene, episode, task):
+            counts["dropped_not_expert_solvable"] += 1
+            continue
+        yield episode
+    raise RuntimeError(f"{group} episode {index}: {config.max_redraws} draws all failed; the scene is unusable")
+
+
+def generate_episode(
+    config: DatasetConfig, group: str, index: int, scene_of: Callable[[int], Scene] = cached_apartment
+) -> Episode:
+    """Episode ``index`` of an episode list that needs no sketch (train): the first expert-solvable draw."""
+    return next(episode_draws(config, group, index, scene_of=scene_of))
+
+
+def scene_episode_problems(
+    scene: Scene, episodes: Sequence[Episode], constraints: EpisodeConstraints, task: TaskConfig
+) -> list[str | None]:
+    """For each episode in ``scene``, why it breaks the dataset's episode rules, or None when it keeps them.
+
+    The rules: the geometric ones of ``sampling.rule_problem`` on the task's navigability grid, and
+    the shortest-path expert reaching the goal in the PyBullet world (one world for all the episodes).
+    """
+    grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
+    world = World(scene, task, visuals=False)
+    try:
+        out = []
+        for episode in episodes:
+            problem = rule_problem(grid, episode, constraints)
+            if problem is None and not expert_solves(scene, episode, task, world):
+                problem = "the shortest-path expert does not reach the goal"
+            out.append(problem)
+        return out
+    finally:
+        world.close()

@@ -1,0 +1,197 @@
+"""The local backend: episodes played in supervised worker processes on this machine."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import time
+import traceback
+from collections.abc import Callable, Sequence
+from contextlib import suppress
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from skena_bench.config import TaskConfig
+from skena_bench.errors import RunError
+from skena_bench.eval.config import EvalConfig
+from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota
+from skena_bench.eval.sidecar import SidecarTail, append_line
+
+FATAL_EXIT = 70
+"""Exit code of a worker that failed outside any episode (its traceback is on the fatal queue)."""
+
+
+def _die_with_parent(parent: int) -> None:
+    """Ask the kernel to kill this worker when the runner dies (Linux); elsewhere the episode loop checks."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the runner died before the request took effect
+        os._exit(0)
+
+
+def _worker_main(config: EvalConfig, indices: list[int], side: str, slots, fatal, parent: int) -> None:
+    """A worker process: play ``indices`` in order, appending each record to the sidecar as it ends."""
+    _die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the runner, which then stops the workers
+    try:
+        play_quota(config, indices, Path(side), EpisodeProgress(slots), parent)
+    except BaseException:  # noqa: BLE001 - outside an episode nothing may pass silently
+        fatal.put(traceback.format_exc())
+        fatal.close()
+        fatal.join_thread()
+        os._exit(FATAL_EXIT)
+
+
+@dataclass
+class _Worker:
+    quota: list[int]
+    """Indices this worker still has to play, in order."""
+    process: Any = None
+    progress: EpisodeProgress | None = None
+    """The worker's shared progress slots."""
+    deaths_before_an_episode: int = 0
+    """Consecutive ends without having started an unfinished episode (a worker that cannot even start)."""
+
+
+def _describe_exit(code: int) -> str:
+    if code < 0:
+        try:
+            return f"was killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+class LocalBackend:
+    """Worker processes on this machine (multiprocessing spawn), one per quota, supervised from here.
+
+    Workers append their records to the sidecar themselves and die with this process. One that
+    dies or runs past a timeout has its episode recorded as an error and is replaced by a new
+    worker for the rest of its quota.
+    """
+
+    poll = 0.05
+    """Seconds between looks at the workers and the sidecar."""
+
+    def run(
+        self,
+        config: EvalConfig,
+        quotas: list[list[int]],
+        sidecar: Path,
+        episodes: Sequence[Any],
+        on_record: Callable[[dict[str, Any]], None],
+    ) -> None:
+        """Play ``quotas``, one worker process each (the contract of ``skena_bench.eval.backends``)."""
+        self.config, self.side, self.episodes, self.on_record = config, sidecar, episodes, on_record
+        self.task = TaskConfig()
+        ctx = mp.get_context("spawn")
+        self._ctx, self._fatal = ctx, ctx.Queue()
+        tail = SidecarTail(self.side)
+        finished: set[int] = set()
+        workers = [self._start(_Worker(q)) for q in quotas if q]
+
+        def collect() -> None:
+            for record in tail.read():
+                finished.add(record["index"])
+                self.on_record(record)
+
+        try:
+            while workers:
+                collect()
+                for w in list(workers):
+                    w.quota = [i for i in w.quota if i not in finished]
+                    overdue = self._overdue(w)
+                    if overdue is None and w.process.exitcode is None:
+                        continue
+                    if overdue is not None:
+                        w.process.kill()
+                    w.process.join()
+                    collect()  # what it finished just before it ended
+                    w.quota = [i for i in w.quota if i not in finished]
+                    if w.process.exitcode == FATAL_EXIT:
+                        raise RunError(f"a worker failed outside an episode:\n{self._fatal_message()}")
+                    if w.quota:
+                        self._abort_current(w, overdue or self._died(w))
+                    if w.quota:
+                        self._start(w)
+                    else:
+                        workers.remove(w)
+                time.sleep(self.poll)
+            collect()  # the records this process wrote for the last workers' aborted episodes
+        finally:
+            for w in workers:
+                if w.process.is_alive():
+                    w.process.kill()
+                w.process.join()
+
+    def _start(self, w: _Worker) -> _Worker:
+        slots = EpisodeProgress.clear(self._ctx.Array("d", EpisodeProgress.SLOTS, lock=False))
+        w.progress = EpisodeProgress(slots)
+        w.process = self._ctx.Process(
+            target=_worker_main,
+            args=(self.config, list(w.quota), str(self.side), slots, self._fatal, os.getpid()),
+            daemon=True,
+        )
+        w.process.start()
+        return w
+
+    def _overdue(self, w: _Worker) -> str | None:
+        """Why the worker's current episode is out of time, or None."""
+        p, now = w.progress, time.monotonic()
+        if p.index < 0 or w.process.exitcode is not None:
+            return None
+        step, episode = self.config.step_timeout, self.config.episode_timeout
+        acting = p.slots[p.ACTING_SINCE]
+        if step and acting and now - acting > step:  # None or 0: no limit
+            call = p.CALLS[int(p.slots[p.CALL])]
+            return (
+                f"Timeout: the agent's {call} call at step {p.steps + 1} ran past --step-timeout {step:g} s; "
+                "the worker was stopped and the run went on"
+            )
+        if episode and now - p.slots[p.STARTED] > episode:
+            return (
+                f"Timeout: the episode ran past --episode-timeout {episode:g} s (at step {p.steps}); "
+                "the worker was stopped and the run went on"
+            )
+        return None
+
+    def _died(self, w: _Worker) -> str:
+        return (
+            f"WorkerDied: the worker process {_describe_exit(w.process.exitcode)} while playing this episode "
+            f"(at step {w.progress.steps + 1}); the agent or a library it calls ended the process "
+            "(os._exit, a crash, a signal). The run went on with a new worker"
+        )
+
+    def _abort_current(self, w: _Worker, reason: str) -> None:
+        """Record the episode the worker was playing as an error and drop it from its quota.
+
+        A worker that ended between episodes (none of its unfinished ones begun) is only restarted,
+        a few times, so a worker that cannot even start stops the run instead of looping.
+        """
+        p = w.progress
+        if p.index not in w.quota:
+            w.deaths_before_an_episode += 1
+            if w.deaths_before_an_episode >= 3:
+                raise RunError(
+                    f"a worker process {_describe_exit(w.process.exitcode)} three times in a row before playing an "
+                    "episode (its error output is above); nothing was recorded for its episodes"
+                )
+            return
+        w.deaths_before_an_episode = 0
+        index = p.index
+        record = aborted_record(self.episodes[index], index, self.config.seed + index, p, self.task, reason)
+        append_line(self.side, record)
+        w.quota.remove(index)
+
+    def _fatal_message(self) -> str:
+        try:
+            return self._fatal.get(timeout=5.0)
+        except queue.Empty:
+            return "(the worker left no message)"

@@ -1,0 +1,104 @@
+"""What defines an evaluation run: the agent, the split, the episodes, where and how they are played."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from skena_bench.config import TaskConfig
+from skena_bench.dataset.splits import check_split
+from skena_bench.errors import RunError
+from skena_bench.eval.backends import check_backend
+from skena_bench.sim.renderer import RENDERERS
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    """Everything that defines an evaluation run."""
+
+    agent: str
+    """Registered name, ``package.module:Class`` or ``path/to/file.py:Class``."""
+    split: str
+    """A val split (or ``train``, if materialised)."""
+    episodes: int | None = None
+    """Evaluate the split's first N episodes in its fixed order (None: all)."""
+    workers: int = 1
+    """Worker processes (agents always run in a worker, also with 1)."""
+    seed: int = 0
+    """Episode ``i`` gives the agent seed ``seed + i`` (non-negative)."""
+    out: str | None = None
+    """Results file (default ``results/<agent>_<split>.json``)."""
+    resume: bool = False
+    """Continue a killed run from its sidecar log."""
+    overwrite: bool = False
+    """Replace an existing results file."""
+    renderer: str = "tiny"
+    """Depth renderer: tiny (PyBullet CPU, the reference), fast (column ray caster, depth only), egl (PyBullet GPU)."""
+    resolution: int = 128
+    """Depth camera resolution."""
+    checkpoint: str | None = None
+    """Passed to the agent's constructor as ``checkpoint=``."""
+    fail_fast: bool = False
+    """Stop at the first agent error instead of recording it and going on."""
+    record: str | None = None
+    """Directory for per-episode pictures (path over the layout beside the sketch)."""
+    record_gif: bool = False
+    """With ``record``: also an animated GIF of the depth frames per episode."""
+    data: str | None = None
+    """Dataset directory (default: the embedded one)."""
+    step_timeout: float | None = 30.0
+    """Seconds one agent.reset or agent.act call may take before the episode is a Timeout error (0: no limit)."""
+    episode_timeout: float | None = 600.0
+    """Seconds one whole episode may take before it is a Timeout error (0: no limit)."""
+    allow_modified_data: bool = False
+    """Run on data that does not match its manifest; the results are then marked not comparable."""
+    backend: str = "local"
+    """Where the episodes are played: local (worker processes on this machine)."""
+
+    def results_path(self) -> Path:
+        """Where the results file goes."""
+        if self.out:
+            return Path(self.out)
+        safe = Path(self.agent.rpartition(":")[2] or self.agent).stem.replace("/", "_")
+        return Path("results") / f"{safe}_{self.split}.json"
+
+    def identity(self) -> dict[str, Any]:
+        """What a resumed run must share with the one it continues (with the agent's code and the data)."""
+        return {
+            "agent": self.agent,
+            "split": self.split,
+            "episodes": self.episodes,
+            "seed": self.seed,
+            "renderer": self.renderer,
+            "resolution": self.resolution,
+            "checkpoint": self.checkpoint,
+            "data": self.data,
+        }
+
+    def check(self) -> None:
+        """RunError for a setting no run could use, before anything is read or written."""
+        check_split(self.split)
+        if not _is_int(self.workers) or self.workers < 1:
+            raise RunError(f"--workers {self.workers!r}: give a whole number of at least 1")
+        if not _is_int(self.seed) or self.seed < 0:
+            raise RunError(f"--seed {self.seed!r}: give a whole number of at least 0 (episode i uses seed + i)")
+        if self.episodes is not None and not _is_int(self.episodes):
+            raise RunError(f"--episodes {self.episodes!r}: give a whole number")
+        if not _is_int(self.resolution):
+            raise RunError(f"--resolution {self.resolution!r}: give a whole number of pixels, e.g. 128")
+        if self.renderer not in RENDERERS:
+            raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
+        for name in ("step_timeout", "episode_timeout"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0:
+                raise RunError(f"--{name.replace('_', '-')} {value!r}: give a number of seconds (0: no limit)")
+        try:
+            TaskConfig().with_resolution(self.resolution)
+        except ValueError as exc:
+            raise RunError(f"--resolution {self.resolution}: {exc}") from None
+        check_backend(self.backend)
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)

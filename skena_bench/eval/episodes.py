@@ -1,0 +1,209 @@
+"""One episode played by an agent, wherever it runs: the function every backend calls.
+
+``play_quota`` plays a list of split episodes in one process, appending each record to
+the sidecar as it ends; ``play_episode`` is one of them. ``EpisodeProgress`` is where a
+player stands (episode, step, time of the current agent call), kept in memory the
+supervising process can read, so timeouts and dead workers are recorded per episode.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+from skena_bench.agents import AgentInfo, EpisodeStart, PrivilegedAccess, make_agent
+from skena_bench.config import TaskConfig
+from skena_bench.core import as_action
+from skena_bench.env import SkeNaEnv
+from skena_bench.eval.config import EvalConfig
+from skena_bench.eval.schema import EpisodeRecord
+from skena_bench.eval.sidecar import append_line
+from skena_bench.metrics import EpisodeMeasure
+
+
+class EpisodeProgress:
+    """Where a worker is, in shared memory the runner reads to enforce timeouts and to report a dead worker."""
+
+    INDEX, STARTED, ACTING_SINCE, CALL, STEPS, PATH, COLLISIONS, DTG, STOPPED = range(9)
+    SLOTS = 9
+    CALLS = ("reset()", "act()")
+
+    def __init__(self, slots: Any | None = None):
+        """Over ``slots`` (a shared ``multiprocessing.Array`` of SLOTS doubles, set up by ``clear``) or a new list."""
+        self.slots = slots if slots is not None else self.clear([0.0] * self.SLOTS)
+
+    @classmethod
+    def clear(cls, slots: Any) -> Any:
+        """``slots`` set to 'no episode yet'."""
+        slots[cls.INDEX] = -1
+        return slots
+
+    @property
+    def index(self) -> int:
+        """The episode being played (-1 before the first)."""
+        return int(self.slots[self.INDEX])
+
+    @property
+    def steps(self) -> int:
+        """Steps taken so far in the episode."""
+        return int(self.slots[self.STEPS])
+
+    def begin(self, index: int) -> None:
+        s = self.slots
+        s[self.STEPS] = s[self.PATH] = s[self.COLLISIONS] = s[self.STOPPED] = s[self.ACTING_SINCE] = 0.0
+        s[self.DTG] = float("nan")
+        s[self.STARTED] = time.monotonic()
+        s[self.INDEX] = index
+
+    @contextmanager
+    def acting(self, call: int) -> Iterator[None]:
+        """Around an agent call (0 reset, 1 act): the runner times it."""
+        self.slots[self.CALL] = call
+        self.slots[self.ACTING_SINCE] = time.monotonic()
+        try:
+            yield
+        finally:
+            self.slots[self.ACTING_SINCE] = 0.0
+
+    def stepped(self, measure: EpisodeMeasure) -> None:
+        s = self.slots
+        s[self.PATH], s[self.COLLISIONS] = measure.path_length, measure.collisions
+        s[self.DTG], s[self.STOPPED] = measure.distance_to_goal, float(measure.called_stop)
+        s[self.STEPS] = measure.steps
+
+    def measure(self, geodesic_distance: float, task: TaskConfig) -> EpisodeMeasure:
+        """The episode's measure as far as the worker got."""
+        s = self.slots
+        return EpisodeMeasure(
+            geodesic_distance=geodesic_distance,
+            success_distance=task.success_distance,
+            thresholds=task.success_thresholds,
+            steps=int(s[self.STEPS]),
+            path_length=float(s[self.PATH]),
+            collisions=int(s[self.COLLISIONS]),
+            called_stop=bool(s[self.STOPPED]),
+            distance_to_goal=float(s[self.DTG]),
+        )
+
+
+def _action_error(agent_name: str, action: Any, step: int) -> str | None:
+    if as_action(action) is not None:
+        return None
+    return (
+        f"agent {agent_name!r} returned invalid action {action!r} at step {step}; "
+        "actions are 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT"
+    )
+
+
+def episode_record(
+    episode, index: int, seed: int, result: dict[str, Any], wall_time: float, error: str | None
+) -> EpisodeRecord:
+    """The per-episode record of the results file, from an ``EpisodeMeasure.result``."""
+    return EpisodeRecord(
+        episode_id=episode.episode_id,
+        index=index,
+        scene_id=episode.scene_id,
+        seed=seed,
+        success=float(result["success"]),
+        spl=float(result["spl"]),
+        soft_spl=float(result["soft_spl"]),
+        soft_spl_paper=float(result["soft_spl_paper"]),
+        dtg=float(result["dtg"]),
+        geodesic_distance=float(result["geodesic_distance"]),
+        path_length=float(result["path_length"]),
+        steps=int(result["steps"]),
+        collisions=int(result["collisions"]),
+        called_stop=bool(result["called_stop"]),
+        success_at={k: float(v) for k, v in result["success_at"].items()},
+        wall_time=wall_time,
+        error=error,
+    )
+
+
+def play_episode(
+    env: SkeNaEnv,
+    agent,
+    info: AgentInfo,
+    index: int,
+    seed: int,
+    recorder: Callable | None = None,
+    progress: EpisodeProgress | None = None,
+) -> dict[str, Any]:
+    """Play split episode ``index``; the per-episode record (the agent's errors recorded, not raised)."""
+    progress = progress or EpisodeProgress()
+    t0 = time.perf_counter()
+    progress.begin(index)
+    obs, _ = env.reset(options={"episode_index": index})
+    episode = env.episode
+    assert episode is not None
+    access = None
+    if info.privileged:
+        world = env.world
+        access = PrivilegedAccess(
+            scene=env.scene,
+            geodesic=env.geodesic,
+            true_pose=lambda: (*env.position, env.yaw),
+            can_move=lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1),
+        )
+    error = None
+    frames = [obs["depth"].copy()] if recorder is not None else None
+    try:
+        with progress.acting(0):
+            agent.reset(EpisodeStart(episode=episode, seed=seed, task=env.task, privileged=access))
+        while True:
+            with progress.acting(1):
+                action = agent.act(obs)
+            problem = _action_error(info.name, action, env.measure.steps + 1)
+            if problem:
+                raise ValueError(problem)
+            obs, _, terminated, truncated, _ = env.step(int(action))
+            progress.stepped(env.measure)
+            if frames is not None:
+                frames.append(obs["depth"].copy())  # copies: the agent may change the arrays it is given
+            if terminated or truncated:
+                break
+    except BaseException as exc:  # noqa: BLE001 - an agent's SystemExit or KeyboardInterrupt is its error too
+        error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
+    result = env.measure.result(aborted=error is not None)
+    record = episode_record(episode, index, seed, result, time.perf_counter() - t0, error)
+    if recorder is not None:
+        recorder(env, record, frames)
+    return record
+
+
+def play_quota(
+    config: EvalConfig, indices: list[int], sidecar: Path, progress: EpisodeProgress, parent: int | None = None
+) -> None:
+    """Play ``indices`` in order in this process, appending each record to ``sidecar`` as it ends.
+
+    Stops early when ``parent`` (a pid) is no longer this process's parent, or after an error with
+    ``config.fail_fast``. Errors outside an episode (the env or the agent cannot be built) propagate.
+    """
+    env = SkeNaEnv(split=config.split, renderer=config.renderer, resolution=config.resolution, data=config.data)
+    try:
+        agent, info = make_agent(config.agent, config.checkpoint)
+        recorder = None
+        if config.record:
+            from skena_bench.eval.record import EpisodeRecorder
+
+            recorder = EpisodeRecorder(config.record, gif=config.record_gif)
+        for index in indices:
+            if parent is not None and os.getppid() != parent:
+                return
+            record = play_episode(env, agent, info, index, config.seed + index, recorder, progress)
+            append_line(sidecar, record)
+            if record["error"] and config.fail_fast:
+                return  # the runner stops the run; play nothing more
+    finally:
+        env.close()
+
+
+def aborted_record(episode, index: int, seed: int, progress: EpisodeProgress, task: TaskConfig, reason: str):
+    """The record of an episode its player could not finish (a dead worker, a timeout): a failure with ``reason``."""
+    result = progress.measure(episode.geodesic_distance, task).result(aborted=True)
+    return episode_record(episode, index, seed, result, time.monotonic() - progress.slots[progress.STARTED], reason)

@@ -1,0 +1,138 @@
+"""The import graph of skena_bench: one layer order, no circles, no reaching into another module's privates.
+
+Every ``import`` counts, also one inside a function (it is still a dependency), except those
+under ``if TYPE_CHECKING:``, which exist for annotations only.
+"""
+
+import ast
+from pathlib import Path
+
+PACKAGE = Path(__file__).resolve().parent.parent / "skena_bench"
+
+LAYERS = [
+    {"__init__", "errors", "config", "core", "metrics", "plotting"},
+    {"scenes"},
+    {"nav", "sim"},
+    {"sketch"},
+    {"dataset"},
+    {"dataset.build", "env", "agents", "vector"},
+    {"eval"},
+    {"bench", "cli"},
+]
+"""Bottom to top. A module may import its own layer and the ones below; the most specific name wins.
+The package's ``__init__`` (the version, the gymnasium registration) is imported first by every module anyway."""
+
+
+def module_name(path: Path) -> str:
+    parts = path.relative_to(PACKAGE).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" and len(parts) > 1 else parts)
+
+
+def layer_of(module: str) -> int:
+    best, best_len = None, -1
+    for i, names in enumerate(LAYERS):
+        for name in names:
+            if (module == name or module.startswith(name + ".")) and len(name) > best_len:
+                best, best_len = i, len(name)
+    assert best is not None, f"skena_bench.{module} is in no layer; add it to LAYERS"
+    return best
+
+
+def _type_checking_only(node: ast.If) -> bool:
+    return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
+
+
+def imports_of(path: Path) -> set[tuple[str, str]]:
+    """(skena_bench module imported, name imported from it or '') for every import in the file."""
+    tree = ast.parse(path.read_text())
+    skipped = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and _type_checking_only(node)
+               for child in node.body for n in ast.walk(child)}  # fmt: skip
+    me = module_name(path)
+    package = me if path.name == "__init__.py" else me.rpartition(".")[0]
+    found = set()
+    for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
+        if isinstance(node, ast.Import):
+            names = [a.name for a in node.names if a.name == "skena_bench" or a.name.startswith("skena_bench.")]
+            found |= {("__init__" if n == "skena_bench" else n.removeprefix("skena_bench."), "") for n in names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".") if package else []
+                base = base[: len(base) - (node.level - 1)] if node.level > 1 else base
+                target = ".".join([*base, *([node.module] if node.module else [])])
+            elif node.module and node.module.startswith("skena_bench"):
+                target = node.module.removeprefix("skena_bench").lstrip(".")
+            else:
+                continue
+            # "from skena_bench import metrics" names a module; "from .x import Y" names a thing in x
+            found |= {(a.name, "") if target == "" else (target, a.name) for a in node.names}
+    return found
+
+
+def graph() -> dict[str, set[tuple[str, str]]]:
+    return {module_name(p): imports_of(p) for p in sorted(PACKAGE.rglob("*.py"))}
+
+
+def test_no_module_imports_a_layer_above_it():
+    upward = [
+        f"skena_bench.{src} (layer {layer_of(src)}) imports skena_bench.{dst} (layer {layer_of(dst)})"
+        for src, targets in graph().items()
+        for dst, _ in targets
+        if dst and layer_of(dst) > layer_of(src)
+    ]
+    assert not upward, "\n".join(upward)
+
+
+def _find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        stack.append(node)
+        for nxt in sorted(edges.get(node, ())):
+            if state.get(nxt) == 1:
+                return stack[stack.index(nxt) :] + [nxt]
+            if nxt not in state and (cycle := visit(nxt)):
+                return cycle
+        stack.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(edges):
+        if node not in state and (cycle := visit(node)):
+            return cycle
+    return None
+
+
+def test_no_import_circles_between_files_or_packages():
+    g = graph()
+    files = {src: {dst for dst, _ in targets if dst in g and dst != src} for src, targets in g.items()}
+    assert _find_cycle(files) is None, " -> ".join(_find_cycle(files) or [])
+    top = {name.partition(".")[0] for name in g}
+    packages = {
+        p: {dst.partition(".")[0] for src in g if src.partition(".")[0] == p for dst in files[src]} - {p} for p in top
+    }
+    assert _find_cycle(packages) is None, " -> ".join(_find_cycle(packages) or [])
+
+
+def test_no_module_imports_another_modules_private_names():
+    def private_module_outside(src: str, dst: str) -> bool:  # e.g. sim._bullet, imported from outside sim
+        parts = dst.split(".")
+        hidden = any(p.startswith("_") and not p.startswith("__") for p in parts)
+        return hidden and not src.startswith(".".join(parts[:-1]) + ".")
+
+    private = [
+        f"skena_bench.{src} imports {name or dst} from skena_bench.{dst}"
+        for src, targets in graph().items()
+        for dst, name in targets
+        if (name.startswith("_") and dst != src) or private_module_outside(src, dst)
+    ]
+    assert not private, "\n".join(private)
+
+
+def test_the_checks_see_a_circle_and_an_upward_import():
+    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert layer_of("scenes.types") < layer_of("env") < layer_of("eval.runner")
+    assert ("dataset.store", "Dataset") in imports_of(PACKAGE / "eval" / "runner.py")
