@@ -160,6 +160,45 @@ def bench_memory(renderer: str) -> dict[str, Any]:
     return mem
 
 
+def bench_resets(episodes: int = 60, renderer: str = "fast", resolution: int = 128, seed: int = 0,
+                 episode_steps: int = 56) -> dict[str, Any]:  # fmt: skip
+    """Median reset time on a val split and on the train split, and train steps/s with expert-length episodes.
+
+    The train env first visits every seen scene once (what any training run pays once: each scene's
+    layout, grids and world are built on first use), then is timed. ``episode_steps`` random actions
+    per episode (the expert needs 56 on average), resets included, give the steps/s a trainer sees.
+    """
+    from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS
+
+    out: dict[str, Any] = {"renderer": renderer, "resolution": resolution, "episodes": episodes}
+    for split in ("val_seen_low", "train"):
+        env = SkeNaEnv(split=split, renderer=renderer, resolution=resolution)
+        env.reset(seed=seed)
+        if split == "train":
+            for i in range(len(SEEN_SCENE_SEEDS)):  # train episode i lies in seen scene i mod 60
+                env.reset(options={"episode_index": i})
+        times = []
+        for _ in range(episodes):
+            t0 = time.perf_counter()
+            env.reset()
+            times.append(time.perf_counter() - t0)
+        out[f"{split}_reset_ms"] = 1000 * float(np.median(times))
+        if split == "train":
+            rng = np.random.default_rng(seed)
+            steps, t0 = 0, time.perf_counter()
+            for _ in range(episodes):
+                env.reset()
+                for _ in range(episode_steps):
+                    _, _, terminated, truncated, _ = env.step(int(rng.choice((MOVE_FORWARD, TURN_LEFT, TURN_RIGHT))))
+                    steps += 1
+                    if terminated or truncated:
+                        break
+            out["train_steps_per_s"] = steps / (time.perf_counter() - t0)
+            out["train_sketch_replacements"] = env.train_sketch_replacements
+        env.close()
+    return out
+
+
 def run_benchmark(
     resolutions: tuple[int, ...] = (64, 128, 256),
     steps: int = 300,
@@ -168,15 +207,18 @@ def run_benchmark(
     worker_episodes: int = 400,
     workers: tuple[int, ...] = (1, 2),
     agreement_scenes: int = 20,
+    reset_episodes: int = 60,
 ) -> dict[str, Any]:
-    """The whole report: renderers x resolutions, runner scaling over workers, memory per env, renderer agreement."""
+    """The whole report: renderers x resolutions, resets, runner scaling over workers, memory, renderer agreement."""
     rows = [bench_resolution(r, steps, seed, name) for name in renderers for r in resolutions]
+    resets = bench_resets(reset_episodes, "fast" if "fast" in renderers else renderers[0]) if reset_episodes else None
     scaling = bench_workers(worker_episodes, workers, renderers[0]) if worker_episodes else []
     agreement = renderer_agreement(agreement_scenes) if agreement_scenes and "fast" in renderers else None
     return {
         "skena_bench_version": skena_bench.__version__,
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "python": platform.python_version()},
         "rows": rows,
+        "resets": resets,
         "workers": scaling,
         "memory": [bench_memory(name) for name in renderers],
         "agreement": agreement,
@@ -197,6 +239,18 @@ def format_report(report: dict[str, Any]) -> str:
             f"| {r['renderer']} | {r['resolution']}x{r['resolution']} | {r['env_steps_per_s']:.0f} | "
             f"{r['raw_render_fps']:.0f} | {100 * r['env_overhead']:+.1f} % |"
         )
+    resets = report.get("resets")
+    if resets:
+        lines += [
+            "",
+            f"| resets ({resets['renderer']}, {resets['resolution']} px) | median reset (ms) |",
+            "|---|---|",
+            f"| val_seen_low | {resets['val_seen_low_reset_ms']:.1f} |",
+            f"| train (on demand, after the first visit to each scene) | {resets['train_reset_ms']:.1f} |",
+            "",
+            f"train, 56-step episodes, resets included: {resets['train_steps_per_s']:.0f} env steps/s "
+            f"({resets['train_sketch_replacements']} train episodes replaced because their sketch failed the checks)",
+        ]
     if report["workers"]:
         base = report["workers"][0]["episodes_per_min"]
         lines += [

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,8 +20,9 @@ from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Episode,
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
 from skena_bench.dataset.splits import check_split
 from skena_bench.dataset.store import Dataset
-from skena_bench.errors import InvalidArgument
+from skena_bench.errors import InvalidArgument, did_you_mean
 from skena_bench.metrics import EpisodeMeasure
+from skena_bench.nav.expert import greedy_action
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.grid import NavGrid
 from skena_bench.scenes.procedural import cached_apartment
@@ -36,16 +38,61 @@ POSE_LIMIT = 1000.0
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """The training reward (not part of the task: metrics never read it)."""
+    """The training reward: a sum of the terms below (not part of the task: metrics never read it).
+
+    ``RewardConfig()`` is dense progress shaping; ``RewardConfig.paper()`` (or ``reward="paper"``) is
+    SkeNavigator's shaping. Terms that need the expert's action make the env compute it every step.
+    """
 
     progress: float = 1.0
-    """Reward per metre of geodesic distance gained toward the goal."""
+    """Reward per metre of geodesic distance gained toward the goal (negative when it grows)."""
+    closer: float = 0.0
+    """Reward for a step after which the geodesic distance to the goal is smaller (the paper's r_d)."""
+    imitation: float = 0.0
+    """Reward for an action equal to the expert's action at that state (the paper's r_i; see expert_action)."""
     success: float = 10.0
-    """Bonus for a successful STOP."""
+    """Bonus for a successful STOP (the paper's r_s)."""
     slack: float = -0.01
     """Reward added every step."""
     collision: float = 0.0
     """Reward added on a blocked move (use a negative value to penalise)."""
+
+    @classmethod
+    def paper(cls) -> RewardConfig:
+        """SkeNavigator's reward (SPEC section 6): r_d = 2.0 when the distance shrinks, r_i = 0.05, r_s = 10."""
+        return cls(progress=0.0, closer=2.0, imitation=0.05, success=10.0, slack=0.0, collision=0.0)
+
+    @property
+    def needs_expert(self) -> bool:
+        """Whether a term reads the expert's action."""
+        return self.imitation != 0.0
+
+    def step_reward(self, gained: float, collided: bool, imitated: bool, succeeded: bool) -> float:
+        """The reward of one step: ``gained`` metres of geodesic distance, and what else happened."""
+        return (
+            self.progress * gained
+            + (self.closer if gained > 1e-9 else 0.0)
+            + (self.imitation if imitated else 0.0)
+            + (self.success if succeeded else 0.0)
+            + self.slack
+            + (self.collision if collided else 0.0)
+        )
+
+
+REWARDS = {"default": RewardConfig(), "paper": RewardConfig.paper()}
+"""Named reward presets, for ``SkeNaEnv(reward="paper")``."""
+TRAIN_REPLACEMENT_STRIDE = 7919
+"""A train episode whose sketch fails the checks is replaced by episode ``(i + k * stride) % N``, k = 1, 2, ..."""
+
+
+WORLDS_KEPT = 8
+"""Scenes whose PyBullet world and renderer an env keeps, least recently used out first (a world of a
+procedural scene holds about 30 MB, most of it the PyBullet client, which the next world reuses)."""
+
+
+def _close_pair(world: World, renderer: Renderer) -> None:
+    renderer.close()
+    world.close()
 
 
 def _resolution(value: Any) -> tuple[int, int]:
@@ -102,11 +149,12 @@ class SkeNaEnv(gym.Env):
         task: TaskConfig | None = None,
         scene_seeds: Sequence[int] | None = None,
         constraints: EpisodeConstraints | None = None,
-        reward: RewardConfig | None = None,
+        reward: RewardConfig | str | None = None,
         render_mode: str | None = None,
         data: str | None = None,
         sketch_style: str = "random",
         user_sketches: str | None = None,
+        expert_labels: bool = False,
     ):
         self.split = check_split(split) if split is not None else None
         self.dataset = Dataset(data) if split is not None else None
@@ -141,16 +189,26 @@ class SkeNaEnv(gym.Env):
         if not self.scene_seeds:
             raise InvalidArgument("scene_seeds is empty; give at least one procedural scene seed")
         self.constraints = constraints or EpisodeConstraints()
+        if isinstance(reward, str):
+            if reward not in REWARDS:
+                raise InvalidArgument(f"reward={reward!r}{did_you_mean(reward, REWARDS)} Presets: {', '.join(REWARDS)}")
+            reward = REWARDS[reward]
         self.reward_config = reward or RewardConfig()
+        self.expert_labels = expert_labels
+        self._expert_action: int | None = None
+        self.train_sketch_replacements = 0
+        """Train episodes replaced because their sketch failed the quality checks (counted, never raised)."""
         self._geodesics = GeodesicCache()
         self._world: World | None = None
         self._renderer: Renderer | None = None
+        self._kept: OrderedDict[str, tuple[World, Renderer]] = OrderedDict()
         self._episode: Episode | None = None
         self._measure: EpisodeMeasure | None = None
         self._done = True
         # The episode state, all set by reset.
         self._grid: NavGrid | None = None
         self._field: GeodesicField | None = None
+        self._goal_in_start_frame: np.ndarray | None = None
         self._x: float | None = None
         self._y: float | None = None
         self._turns: int | None = None
@@ -220,21 +278,45 @@ class SkeNaEnv(gym.Env):
             raise RuntimeError("no episode yet: call reset() first")
         return self._measure
 
+    def _kept_pair(self, scene: Scene) -> tuple[World, Renderer]:
+        """``scene``'s world and renderer, built unless they are kept from before.
+
+        The ``WORLDS_KEPT`` most recently used scenes keep theirs (a train split moves between 60
+        scenes; building a PyBullet world costs 15-45 ms). A scene the renderer cannot draw is
+        refused before anything is built.
+        """
+        key = scene.content_hash()
+        if key not in self._kept:
+            self._renderer_class.check_scene(scene)
+            evicted = None
+            if len(self._kept) >= WORLDS_KEPT:  # the least recently used pair gives up its PyBullet client
+                evicted, old_renderer = self._kept.popitem(last=False)[1]
+                old_renderer.close()
+            world = World(
+                scene,
+                self.task,
+                visuals=self._renderer_class.needs_world_visuals,
+                prepare=self._renderer_class.prepare_client,
+                reuse=evicted,
+            )
+            if evicted is not None:
+                evicted.close()
+            try:
+                renderer = make_renderer(self.renderer_name, world, self.task.camera)
+            except BaseException:
+                world.close()
+                raise
+            self._kept[key] = (world, renderer)
+        self._kept.move_to_end(key)
+        return self._kept[key]
+
+    def _world_of(self, scene: Scene) -> World:
+        """The kept world of ``scene`` (train episodes drawn on demand are checked in it)."""
+        return self._kept_pair(scene)[0]
+
     def _load_scene(self, scene: Scene) -> None:
-        """Build the world and the renderer for ``scene`` unless it is already loaded (bodies are reused across
-        episodes); a scene the renderer cannot draw is refused before anything is built."""
-        built = self._world is not None and self._renderer is not None
-        if built and self._world.scene.content_hash() == scene.content_hash():
-            return
-        self._renderer_class.check_scene(scene)
-        self._unload_scene()
-        self._world = World(
-            scene,
-            self.task,
-            visuals=self._renderer_class.needs_world_visuals,
-            prepare=self._renderer_class.prepare_client,
-        )
-        self._renderer = make_renderer(self.renderer_name, self._world, self.task.camera)
+        """Make ``scene``'s world and renderer the current ones."""
+        self._world, self._renderer = self._kept_pair(scene)
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -263,7 +345,7 @@ class SkeNaEnv(gym.Env):
             sketch = self._shipped_sketch(episode)
         elif self._split_view is not None:
             index = options.get("episode_index")
-            episode, scene = self._train_episode(None if index is None else _episode_index(index))
+            episode, scene, sketch = self._train_episode(None if index is None else _episode_index(index))
         else:
             episode, scene, sketch = self._fresh_episode()
         self._load_scene(scene)  # first, so a scene the renderer cannot draw fails before any other work
@@ -285,8 +367,35 @@ class SkeNaEnv(gym.Env):
             distance_to_goal=self._distance,
         )
         self._sketch_obs = sketch
+        self._goal_in_start_frame = np.asarray(self._to_start_frame(*episode.goal_position), dtype=np.float32)
         self._done = False
+        self._expert_action = self._expert_now() if self._wants_expert else None
         return self._observation(), self._info(collided=False)
+
+    @property
+    def _wants_expert(self) -> bool:
+        return self.expert_labels or self.reward_config.needs_expert
+
+    def _expert_now(self) -> int:
+        """The greedy geodesic follower's action at the current state (``nav.expert.greedy_action``)."""
+        assert self._world is not None and self._field is not None
+        world = self._world
+        return greedy_action(
+            self._field,
+            self._x,
+            self._y,
+            self.yaw,
+            self.task,
+            lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1),
+        )
+
+    def _to_start_frame(self, x: float, y: float) -> tuple[float, float]:
+        """World (x, y) in the start frame of the episode: x forward, y left of the start pose (the frame of pose)."""
+        assert self._episode is not None
+        sx, sy = self._episode.start_position
+        c, s = math.cos(self._episode.start_heading), math.sin(self._episode.start_heading)
+        dx, dy = x - sx, y - sy
+        return c * dx + s * dy, -s * dx + c * dy
 
     def _fresh_episode(self) -> tuple[Episode, Scene, dict[str, np.ndarray]]:
         """A new episode in a random procedural scene that the sketch pipeline can draw."""
@@ -308,11 +417,36 @@ class SkeNaEnv(gym.Env):
                 continue
         raise RuntimeError("20 fresh episodes in a row could not be sketched; check the scene seeds")
 
-    def _train_episode(self, index: int | None) -> tuple[Episode, Scene]:
+    def _train_episode(self, index: int | None) -> tuple[Episode, Scene, dict[str, np.ndarray]]:
+        """Train episode ``index`` (drawn from ``np_random`` when None), its scene and its sketch.
+
+        An episode whose sketch fails the quality checks is replaced by the next of
+        ``(i + k * TRAIN_REPLACEMENT_STRIDE) % N``, counted in ``train_sketch_replacements``: the
+        same index and style always give the same episode and sketch, and a reset never raises.
+        """
         assert self.dataset is not None and self._split_view is not None
-        i = int(self.np_random.integers(len(self._split_view))) if index is None else index
-        episode = self.dataset.train_episode(i)
-        return episode, self.dataset.scene(episode.scene_id)
+        total = len(self._split_view)
+        first = int(self.np_random.integers(total)) if index is None else index
+        style = self._pick_style()
+        config = self.dataset.manifest.config
+        sketch_config = dataclasses.replace(config.sketch, size=self.task.sketch_size)
+        for k in range(total):
+            index = (first + k * TRAIN_REPLACEMENT_STRIDE) % total
+            episode = self.dataset.train_episode(index, self._world_of, self._geodesics)
+            scene = self.dataset.scene(episode.scene_id)
+            try:
+                sketch = draw_sketch(scene, episode, style, config.seed, sketch_config)
+            except (SketchQualityError, ValueError):
+                self.train_sketch_replacements += 1
+                continue
+            return episode, scene, self._sketch_dict(sketch.image, sketch.start, sketch.goal, sketch.heading)
+        raise RuntimeError("no train episode of this dataset can be sketched")  # pragma: no cover - a broken build
+
+    def _pick_style(self) -> SketchStyle:
+        """The style of a sketch drawn on the fly: the env's, or either at random (from ``np_random``)."""
+        if self.sketch_style == "random":
+            return SketchStyle.LOW if self.np_random.random() < 0.5 else SketchStyle.HIGH
+        return SketchStyle(self.sketch_style)
 
     def _shipped_sketch(self, episode: Episode) -> dict[str, np.ndarray]:
         """The split's sketch of the episode, or the user's own drawing when one was imported."""
@@ -327,10 +461,7 @@ class SkeNaEnv(gym.Env):
         return self._sketch_dict(image, info["sketch_start"], info["sketch_goal"], info["sketch_heading"])
 
     def _sketch_from_pipeline(self, scene: Scene, episode: Episode) -> dict[str, np.ndarray]:
-        style = self.sketch_style
-        if style == "random":
-            style = "low" if self.np_random.random() < 0.5 else "high"
-        sketch = draw_sketch(scene, episode, SketchStyle(style), config=SketchConfig(size=self.task.sketch_size))
+        sketch = draw_sketch(scene, episode, self._pick_style(), config=SketchConfig(size=self.task.sketch_size))
         return self._sketch_dict(sketch.image, sketch.start, sketch.goal, sketch.heading)
 
     @staticmethod
@@ -387,14 +518,16 @@ class SkeNaEnv(gym.Env):
         self._measure.update(moved, collided, self._distance, stopped=a == STOP)
         terminated = a == STOP
         truncated = not terminated and self._measure.steps >= t.max_steps
-        r = self.reward_config
-        reward = r.progress * (previous - self._distance) + r.slack + (r.collision if collided else 0.0)
+        imitated = self._expert_action is not None and a == self._expert_action
+        if self._wants_expert and not (terminated or truncated):
+            self._expert_action = self._expert_now()  # the label of the state the agent now observes
         info = self._info(collided)
         if terminated or truncated:
             self._done = True
             result = self._measure.result()
             info.update(result)
-            reward += r.success * result["success"]
+        succeeded = bool(info.get("success", 0.0))
+        reward = self.reward_config.step_reward(previous - self._distance, collided, imitated, succeeded)
         return self._observation(), float(reward), terminated, truncated, info
 
     def _integrate_odometry(self, forward: float, turn: float, noise: OdometryNoise) -> None:
@@ -412,11 +545,8 @@ class SkeNaEnv(gym.Env):
     def true_relative_pose(self) -> tuple[float, float, float]:
         """Noise-free pose relative to the start: (x forward, y left, yaw)."""
         assert self._episode is not None
-        sx, sy = self._episode.start_position
-        h0 = self._episode.start_heading
-        dx, dy = self._x - sx, self._y - sy
-        c, s = math.cos(h0), math.sin(h0)
-        return c * dx + s * dy, -s * dx + c * dy, wrap_angle(self.yaw - h0)
+        x, y = self._to_start_frame(self._x, self._y)
+        return x, y, wrap_angle(self.yaw - self._episode.start_heading)
 
     # -- observations ----------------------------------------------------
     def _observation(self) -> dict[str, np.ndarray]:
@@ -433,15 +563,21 @@ class SkeNaEnv(gym.Env):
         return obs
 
     def _info(self, collided: bool) -> dict[str, Any]:
+        """What a trainer may learn from (never given to an agent by the runner): ids, collision, labels."""
         assert self._episode is not None
-        return {
+        info = {
             "episode_id": self._episode.episode_id,
             "scene_id": self._episode.scene_id,
             "collided": collided,
             "distance_to_goal": self._distance,
             "position": self.position,
             "heading": wrap_angle(self.yaw),
+            "goal": self._goal_in_start_frame.copy(),
+            "agent_pose": np.asarray(self.true_relative_pose(), dtype=np.float32),
         }
+        if self._expert_action is not None:
+            info["expert_action"] = self._expert_action
+        return info
 
     def render(self) -> np.ndarray | None:
         """``rgb_array``: the true layout top-down with the path walked so far."""
@@ -462,13 +598,7 @@ class SkeNaEnv(gym.Env):
         return img
 
     def close(self) -> None:
-        self._unload_scene()
-
-    def _unload_scene(self) -> None:
-        """Free the renderer and the world (a later reset builds them again)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
-        if self._world is not None:
-            self._world.close()
-            self._world = None
+        """Free every kept world and renderer (a later reset builds them again)."""
+        while self._kept:
+            _close_pair(*self._kept.popitem()[1])
+        self._world = self._renderer = None

@@ -71,6 +71,17 @@ def test_bench_report_renders_every_number():
     ]
 
 
+def test_bench_report_shows_the_reset_timings():
+    resets = {"renderer": "fast", "resolution": 128, "episodes": 60, "val_seen_low_reset_ms": 12.5,
+              "train_reset_ms": 20.25, "train_steps_per_s": 1500.0, "train_sketch_replacements": 2}  # fmt: skip
+    text = format_report({**bench_report(), "resets": resets})
+    assert (
+        "| val_seen_low | 12.5 |" in text
+        and "| train (on demand, after the first visit to each scene) | 20.2 |" in text
+    )
+    assert "train, 56-step episodes, resets included: 1500 env steps/s (2 train episodes replaced" in text
+
+
 def test_bench_report_leaves_out_what_was_skipped():
     text = format_report({**bench_report(), "workers": [], "agreement": None})
     assert "runner workers" not in text and "fast vs tiny" not in text
@@ -82,10 +93,10 @@ def test_bench_command_passes_its_options_and_writes_the_report(tmp_path, capsys
     monkeypatch.setattr(bench, "run_benchmark", lambda **kwargs: calls.append(kwargs) or bench_report())
     out = tmp_path / "bench.json"
     args = ["bench", "--resolutions", "32", "64", "--steps", "10", "--renderers", "fast", "--worker-episodes", "0",
-            "--agreement-scenes", "0", "--out", str(out)]  # fmt: skip
+            "--agreement-scenes", "0", "--reset-episodes", "5", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     assert calls == [{"resolutions": (32, 64), "steps": 10, "seed": 0, "renderers": ("fast",), "worker_episodes": 0,
-                      "agreement_scenes": 0}]  # fmt: skip
+                      "agreement_scenes": 0, "reset_episodes": 5}]  # fmt: skip
     assert format_report(bench_report()) in capsys.readouterr().out
     assert json.loads(out.read_text()) == bench_report()
 

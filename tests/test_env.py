@@ -63,9 +63,9 @@ def test_same_seed_same_observations_and_trajectory():
     a, b = SkeNaEnv(resolution=48), SkeNaEnv(resolution=48)
     oa, ia = a.reset(seed=42)
     ob, ib = b.reset(seed=42)
-    assert same_obs(oa, ob) and ia == ib and a.episode == b.episode
+    assert same_obs(oa, ob) and same_obs(ia, ib) and a.episode == b.episode
     for (o1, r1, *_, i1), (o2, r2, *_, i2) in zip(rollout(a, actions), rollout(b, actions), strict=True):
-        assert same_obs(o1, o2) and r1 == r2 and i1 == i2
+        assert same_obs(o1, o2) and r1 == r2 and same_obs(i1, i2)
     c = SkeNaEnv(resolution=48)
     c.reset(seed=43)
     assert c.episode != a.episode

@@ -323,3 +323,28 @@ def test_the_gif_shows_what_the_agent_saw_even_if_it_scribbles_on_its_observatio
     gif = Image.open(next((tmp_path / "rec").glob("*.gif")))
     frames = [np.asarray(f.convert("RGB"), dtype=float) for f in ImageSequence.Iterator(gif)]
     assert len(frames) >= 5 and all(frame.std() > 1.0 for frame in frames)
+
+
+def test_the_runner_renders_at_the_sizes_the_agent_was_made_for(tmp_path):
+    path = write_agent(
+        tmp_path,
+        """
+        class Small:
+            resolution = 48
+            sketch_size = 64
+            def reset(self, start):
+                self.n = 0
+            def act(self, obs):
+                assert obs["depth"].shape == (48, 48, 1) and obs["sketch"].shape == (64, 64, 3), "resized for me"
+                self.n += 1
+                return 0 if self.n > 2 else 2
+        """,
+    )
+    config = EvalConfig(agent=f"{path}:Small", split=SPLIT, episodes=2, out=str(tmp_path / "s.json"))
+    results, _ = run_eval(config, progress=False)
+    assert results["aggregates"]["errors"] == 0
+    assert results["run"]["resolution"] == 48 and results["run"]["sketch_size"] == 64
+    assert results["task"]["config"]["camera"]["width"] == 48 and results["task"]["config"]["sketch_size"] == 64
+    with pytest.raises(RunError, match="made for resolution 48, and --resolution 128 was given"):
+        run_eval(EvalConfig(agent=f"{path}:Small", split=SPLIT, episodes=1, resolution=128,
+                            out=str(tmp_path / "t.json")), progress=False)  # fmt: skip

@@ -25,7 +25,7 @@ from skena_bench.dataset.sampling import (
     sample_episode,
 )
 from skena_bench.nav.expert import ShortestPathExpert
-from skena_bench.nav.geodesic import GeodesicField
+from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.world import World
@@ -85,13 +85,17 @@ class DatasetConfig:
         return seeds[index % len(seeds)]
 
 
-def expert_solves(scene: Scene, episode: Episode, task: TaskConfig, world: World | None = None) -> bool:
+def expert_solves(
+    scene: Scene, episode: Episode, task: TaskConfig, world: World | None = None, cache: GeodesicCache | None = None
+) -> bool:
     """Whether the shortest-path expert's plan reaches the goal from the start within the step limit.
 
-    The plan's moves are checked in the PyBullet world, exactly as the env will check them.
+    The plan's moves are checked in the PyBullet world (``world``, or a new one), exactly as the env
+    will check them; ``cache`` reuses the goal's geodesic field when the sampler already computed it.
     """
     grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
-    field_ = GeodesicField(grid, episode.goal_position)
+    goal = episode.goal_position
+    field_ = cache.field(grid, goal) if cache is not None else GeodesicField(grid, goal)
     own = world is None
     world = world or World(scene, task, visuals=False)
     try:
@@ -111,13 +115,17 @@ def episode_draws(
     index: int,
     counts: Counter | None = None,
     scene_of: Callable[[int], Scene] = cached_apartment,
+    world_of: Callable[[Scene], World] | None = None,
+    cache: GeodesicCache | None = None,
 ) -> Iterator[Episode]:
     """Expert-solvable draws of episode ``index`` of ``group``, one per attempt, in a fixed order.
 
     The first draw is the episode unless the caller rejects it (the builder does when its sketch
     fails the quality checks) and asks for the next. Raises RuntimeError after ``config.max_redraws``
     attempts. ``counts`` tallies the draws the expert could not solve; ``scene_of`` turns a scene
-    seed into its scene (a dataset passes its own, checksum-checked scenes).
+    seed into its scene (a dataset passes its own, checksum-checked scenes). ``world_of`` (a collision
+    world of a scene) and ``cache`` (geodesic fields) let a caller that draws many episodes reuse them;
+    the draws are the same either way.
     """
     scene = scene_of(config.scene_seed(group, index))
     task = TaskConfig()
@@ -125,9 +133,9 @@ def episode_draws(
     counts = counts if counts is not None else Counter()
     for attempt in range(config.max_redraws):
         rng = np.random.default_rng([config.seed, GROUP_CODES[group], index, attempt])
-        episode = sample_episode(scene, grid, rng, f"{group}-{index:05d}", config.constraints)
+        episode = sample_episode(scene, grid, rng, f"{group}-{index:05d}", config.constraints, cache=cache)
         episode = dataclasses.replace(episode, split=group)
-        if not expert_solves(scene, episode, task):
+        if not expert_solves(scene, episode, task, world_of(scene) if world_of else None, cache):
             counts["dropped_not_expert_solvable"] += 1
             continue
         yield episode
@@ -135,10 +143,15 @@ def episode_draws(
 
 
 def generate_episode(
-    config: DatasetConfig, group: str, index: int, scene_of: Callable[[int], Scene] = cached_apartment
+    config: DatasetConfig,
+    group: str,
+    index: int,
+    scene_of: Callable[[int], Scene] = cached_apartment,
+    world_of: Callable[[Scene], World] | None = None,
+    cache: GeodesicCache | None = None,
 ) -> Episode:
     """Episode ``index`` of an episode list that needs no sketch (train): the first expert-solvable draw."""
-    return next(episode_draws(config, group, index, scene_of=scene_of))
+    return next(episode_draws(config, group, index, scene_of=scene_of, world_of=world_of, cache=cache))
 
 
 def scene_episode_problems(

@@ -5,6 +5,8 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
@@ -25,8 +27,13 @@ from skena_bench.dataset.manifest import (
     dataset_hash,
 )
 from skena_bench.dataset.splits import SPLITS, check_split, episode_group, split_style
+from skena_bench.nav.geodesic import GeodesicCache
 from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
+from skena_bench.sim.world import World
+
+WORLDS_KEPT = 8
+"""Collision worlds a Dataset keeps for generating train episodes on demand (most recently used scenes)."""
 
 EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
 EMBEDDED_MANIFEST_SHA256 = "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748"
@@ -105,6 +112,8 @@ class Dataset:
         self._manifest_sha256 = hashlib.sha256(raw).hexdigest()
         self._scenes: dict[str, Scene] = {}
         self._views: dict[str, SplitView] = {}
+        self._worlds: OrderedDict[str, World] = OrderedDict()
+        self._fields = GeodesicCache()
 
     @property
     def version(self) -> str:
@@ -129,19 +138,45 @@ class Dataset:
         """Splits present, in the canonical order."""
         return [s for s in SPLITS if s in self.manifest.splits]
 
-    def train_episode(self, index: int) -> Episode:
+    def train_episode(
+        self, index: int, world_of: Callable[[Scene], World] | None = None, cache: GeodesicCache | None = None
+    ) -> Episode:
         """Train episode ``index``: the stored one when train is materialised, else generated on demand.
 
         On-demand episodes come from the manifest's full build config in the dataset's own scenes, so
         they are the episodes a build with ``--train-episodes`` would have stored (up to the 6-decimal
-        rounding of stored numbers). Raises ValueError for an index outside the split.
+        rounding of stored numbers). ``world_of`` gives the collision world of a scene to check draws in
+        (an env passes its own kept worlds) and ``cache`` the geodesic fields to reuse (an env passes its
+        own, so the goal's field is marched once); by default the dataset keeps its own. Raises ValueError
+        for an index outside the split.
         """
         total = len(self.split("train"))
         if not 0 <= index < total:
             raise ValueError(f"train episode index {index} is outside 0..{total - 1}")
         if self.manifest.splits["train"].materialised:
             return self.split("train").episodes[index]
-        return generate_episode(self.manifest.config, "train", index, scene_of=self._scene_of_seed)
+        return generate_episode(
+            self.manifest.config,
+            "train",
+            index,
+            scene_of=self._scene_of_seed,
+            world_of=world_of or self._collision_world,
+            cache=cache or self._fields,
+        )
+
+    def _collision_world(self, scene: Scene) -> World:
+        """A collision-only world of ``scene`` for checking drawn episodes, kept for the next draws there.
+
+        The ``WORLDS_KEPT`` most recently used are kept: building one costs a PyBullet client (~15 ms).
+        """
+        key = scene.content_hash()
+        if key in self._worlds:
+            self._worlds.move_to_end(key)
+            return self._worlds[key]
+        world = self._worlds[key] = World(scene, TaskConfig(), visuals=False)
+        if len(self._worlds) > WORLDS_KEPT:
+            self._worlds.popitem(last=False)[1].close()
+        return world
 
     def scene(self, scene_id: str) -> Scene:
         """A scene of the dataset, regenerated from its seed and checked against the shipped hash.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -35,8 +36,10 @@ class EvalConfig:
     """Replace an existing results file."""
     renderer: str = "tiny"
     """Depth renderer: tiny (PyBullet CPU, the reference), fast (column ray caster, depth only), egl (PyBullet GPU)."""
-    resolution: int = 128
-    """Depth camera resolution."""
+    resolution: int | None = None
+    """Depth camera resolution in pixels (None: the agent's ``resolution`` attribute, else 128)."""
+    sketch_size: int | None = None
+    """Sketch image size in pixels (None: the agent's ``sketch_size`` attribute, else 256)."""
     checkpoint: str | None = None
     """Passed to the agent's constructor as ``checkpoint=``."""
     fail_fast: bool = False
@@ -72,6 +75,7 @@ class EvalConfig:
             "seed": self.seed,
             "renderer": self.renderer,
             "resolution": self.resolution,
+            "sketch_size": self.sketch_size,
             "checkpoint": self.checkpoint,
             "data": self.data,
         }
@@ -85,8 +89,10 @@ class EvalConfig:
             raise RunError(f"--seed {self.seed!r}: give a whole number of at least 0 (episode i uses seed + i)")
         if self.episodes is not None and not _is_int(self.episodes):
             raise RunError(f"--episodes {self.episodes!r}: give a whole number")
-        if not _is_int(self.resolution):
-            raise RunError(f"--resolution {self.resolution!r}: give a whole number of pixels, e.g. 128")
+        for name in ("resolution", "sketch_size"):
+            value = getattr(self, name)
+            if value is not None and not _is_int(value):
+                raise RunError(f"--{name.replace('_', '-')} {value!r}: give a whole number of pixels, e.g. 128")
         if self.renderer not in RENDERERS:
             raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
         for name in ("step_timeout", "episode_timeout"):
@@ -94,9 +100,32 @@ class EvalConfig:
             if value is not None and not value >= 0:
                 raise RunError(f"--{name.replace('_', '-')} {value!r}: give a number of seconds (0: no limit)")
         try:
-            TaskConfig().with_resolution(self.resolution)
+            self.task()
         except ValueError as exc:
-            raise RunError(f"--resolution {self.resolution}: {exc}") from None
+            raise RunError(f"--resolution {self.resolution} / --sketch-size {self.sketch_size}: {exc}") from None
+
+    def task(self) -> TaskConfig:
+        """The task config the env runs with: the default task at this run's sizes."""
+        return dataclasses.replace(TaskConfig(), sketch_size=self.sketch_size or 256).with_resolution(
+            self.resolution or 128
+        )
+
+    def for_agent(self, agent: Any) -> EvalConfig:
+        """This config with the sizes the agent was trained with filled in (its ``resolution`` and
+        ``sketch_size`` attributes), so the env renders what the agent expects; RunError when a size
+        given explicitly contradicts the agent's."""
+        sizes = {}
+        for name, default in (("resolution", 128), ("sketch_size", 256)):
+            wanted, given = getattr(agent, name, None), getattr(self, name)
+            if wanted is not None and given is not None and wanted != given:
+                raise RunError(
+                    f"the agent was made for {name} {wanted}, and --{name.replace('_', '-')} {given} was given; "
+                    "leave the option out to use the agent's"
+                )
+            sizes[name] = int(given or wanted or default)
+        resolved = dataclasses.replace(self, **sizes)
+        resolved.check()
+        return resolved
         check_backend(self.backend)
 
 

@@ -184,7 +184,13 @@ def play_quota(
     Stops early when ``parent`` (a pid) is no longer this process's parent, or after an error with
     ``config.fail_fast``. Errors outside an episode (the env or the agent cannot be built) propagate.
     """
-    env = SkeNaEnv(split=config.split, renderer=config.renderer, resolution=config.resolution, data=config.data)
+    env = SkeNaEnv(
+        split=config.split,
+        renderer=config.renderer,
+        resolution=config.task().camera.width,
+        sketch_size=config.task().sketch_size,
+        data=config.data,
+    )
     try:
         agent, info = make_agent(config.agent, config.checkpoint)
         recorder = None

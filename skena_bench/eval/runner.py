@@ -29,7 +29,7 @@ from tqdm import tqdm
 
 import skena_bench
 from skena_bench.agents import AgentInfo, make_agent
-from skena_bench.config import TASK_VERSION, TaskConfig
+from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import RunError, RunInterrupted, UserError
 from skena_bench.eval.backends import make_backend
@@ -120,16 +120,18 @@ def write_json_atomic(data: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def _probe_agent(config: EvalConfig) -> AgentInfo:
-    """The agent's description, loading it once here so a bad name or checkpoint fails before any work."""
+def _probe_agent(config: EvalConfig) -> tuple[AgentInfo, EvalConfig]:
+    """The agent's description and the config with its sizes, loading it once here so a bad name or
+    checkpoint fails before any work."""
     try:
-        return make_agent(config.agent, config.checkpoint)[1]
+        agent, info = make_agent(config.agent, config.checkpoint)
     except SystemExit as exc:
         raise RunError(f"agent {config.agent!r} called sys.exit({exc.code!r}) while it was being created") from None
     except UserError:
         raise
     except Exception as exc:
         raise RunError(f"agent {config.agent!r} failed while being created: {type(exc).__name__}: {exc}") from exc
+    return info, config.for_agent(agent)
 
 
 def _check_output(path: Path) -> None:
@@ -179,7 +181,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             "Restore the dataset (`skena-bench dataset verify` names every file), or pass --allow-modified-data "
             "to run anyway with results marked not comparable"
         )
-    agent_info = _probe_agent(config)
+    agent_info, config = _probe_agent(config)
     path = config.results_path()
     _check_output(path)
     identity = {**config.identity(), "agent_code": agent_info.code_identity(), "split_hash": data_check.split_hash}
@@ -207,7 +209,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         results = ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
-            task=TaskBlock(version=TASK_VERSION, config=TaskConfig().with_resolution(config.resolution).to_dict()),
+            task=TaskBlock(version=TASK_VERSION, config=config.task().to_dict()),
             dataset=DatasetBlock(
                 name=dataset.manifest.name,
                 version=dataset.version,
@@ -225,6 +227,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
                 workers=config.workers,
                 renderer=config.renderer,
                 resolution=config.resolution,
+                sketch_size=config.sketch_size,
                 resumed=bool(done),
                 step_timeout=config.step_timeout,
                 episode_timeout=config.episode_timeout,

@@ -102,6 +102,7 @@ class _RunOptional(TypedDict, total=False):
     workers: int  # worker processes
     renderer: str  # depth renderer
     resolution: int  # camera width and height, pixels
+    sketch_size: int  # sketch image side, pixels
     resumed: bool  # whether the run continued a killed one
     step_timeout: float | None  # seconds an agent may take for one action; None for no limit
     episode_timeout: float | None  # seconds one episode may take; None for no limit

@@ -130,3 +130,41 @@ class ShortestPathExpert:
             steps.append((action, (px, py, yaw0 + 2 * math.pi * pk / n)))
             key = parent
         return steps[::-1]
+
+
+def greedy_action(
+    field: GeodesicField,
+    x: float,
+    y: float,
+    yaw: float,
+    task: TaskConfig,
+    can_move: Callable[[float, float, float, float], bool],
+    stop_distance: float | None = None,
+) -> int:
+    """The action of a greedy geodesic follower at (x, y) facing ``yaw``, from the field alone (cheap).
+
+    Like Habitat's ShortestPathFollower: STOP within ``stop_distance`` (0.9 of the success distance)
+    of the goal; otherwise look one forward step ahead along each of the task's headings, take the
+    movable one that ends geodesically nearest the goal, and step forward if it is straight ahead,
+    else turn toward it by the shorter way. It costs one field lookup per heading and one or two
+    ``can_move`` checks, so it can label every step of training; the planning ``ShortestPathExpert``
+    is the better driver (it never stalls at a corner) but costs milliseconds when it must replan.
+    """
+    stop = 0.9 * task.success_distance if stop_distance is None else stop_distance
+    here = field.distance(x, y)
+    if here <= stop:
+        return STOP
+    n, step = task.turns_per_revolution, task.forward_step
+    ahead = []
+    for k in range(n):
+        heading = yaw + 2 * math.pi * k / n
+        nx, ny = x + step * math.cos(heading), y + step * math.sin(heading)
+        ahead.append((field.distance(nx, ny), k, nx, ny))
+    for distance, k, nx, ny in sorted(ahead):
+        if distance >= here:
+            break
+        if can_move(x, y, nx, ny):
+            if k == 0:
+                return MOVE_FORWARD
+            return TURN_LEFT if k <= n // 2 else TURN_RIGHT
+    return TURN_LEFT  # no step gets nearer (a corner the body cannot cut): turn and look again

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import math
 from collections import OrderedDict
 
@@ -44,7 +45,7 @@ class GeodesicField:
         reachable = np.isfinite(field)
         if not reachable.any():
             raise ValueError(f"goal {self.goal} reaches no navigable cell")
-        _, (self._near_row, self._near_col) = ndimage.distance_transform_edt(~reachable, return_indices=True)
+        self._near_row, self._near_col = _nearest_reachable(grid, reachable)
 
     def distance(self, x: float, y: float) -> float:
         """Geodesic distance from (x, y) to the goal.
@@ -73,6 +74,16 @@ class GeodesicField:
         nr, nc = int(self._near_row[row, col]), int(self._near_col[row, col])
         nx, ny = g.to_world(nr, nc)
         return float(self.field[nr, nc] + math.hypot(float(nx) - x, float(ny) - y))
+
+
+def _nearest_reachable(grid: NavGrid, reachable: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rows, cols) of the nearest reachable cell of every cell; kept per grid and reachable set.
+
+    Every goal in one connected region of a grid has the same reachable set, so the feature
+    transform (as costly as the fast marching itself) is done once per region, not once per goal.
+    """
+    key = ("nearest-reachable", hashlib.sha1(np.packbits(reachable).tobytes()).hexdigest())
+    return grid.memo(key, lambda: tuple(ndimage.distance_transform_edt(~reachable, return_indices=True)[1]))
 
 
 class GeodesicCache:

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 import cv2
 import numpy as np
@@ -18,6 +19,7 @@ if TYPE_CHECKING:  # the grid is computed from a Scene, and Scene.navigability c
 
 _TASK = TaskConfig()
 
+T = TypeVar("T")
 FLOOR_CLEARANCE = 0.02
 """Geometry lying entirely below this height (floor tiles, rugs) does not block the agent."""
 
@@ -42,6 +44,17 @@ class NavGrid:
     """float32 (H, W): a lower bound on the distance from the cell centre to geometry, metres."""
     room_ids: np.ndarray
     """int16 (H, W): id of the room containing the cell centre, -1 for none."""
+
+    def memo(self, key: Hashable, compute: Callable[[], T]) -> T:
+        """``compute()``, computed the first time ``key`` is asked for, then remembered on this grid.
+
+        For values that depend on the grid alone (a grid never changes). Pick keys that name the
+        computation and its parameters.
+        """
+        store = self.__dict__.setdefault("_memo", {})  # the dataclass is frozen; its __dict__ is not
+        if key not in store:
+            store[key] = compute()
+        return store[key]
 
     @cached_property
     def surely_free(self) -> np.ndarray:

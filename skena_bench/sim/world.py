@@ -32,17 +32,24 @@ class World:
         task: TaskConfig | None = None,
         visuals: bool = True,
         prepare: Callable[[Any], None] | None = None,
+        reuse: World | None = None,
     ):
         """``visuals``: build the coloured visual bodies PyBullet's cameras draw; ``prepare(client)`` runs on the
-        new client before any body is built (a renderer's ``prepare_client``)."""
+        new client before any body is built (a renderer's ``prepare_client``). ``reuse``: a world no longer
+        needed, built with the same ``prepare``, whose client is emptied and taken over (connecting a new
+        PyBullet client costs about 15 ms, emptying one almost nothing); it is closed afterwards."""
         self.scene = scene
         self.task = task or TaskConfig()
-        self.client = connect_direct()
-        self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
         self.prepared_by = prepare
         """The ``prepare`` the world was built with (a renderer can check it was its own)."""
-        if prepare is not None:
-            prepare(self.client)
+        if reuse is not None and reuse.client is not None and reuse.prepared_by is prepare:
+            self.client, reuse.client = reuse.client, None
+            self.client.resetSimulation()
+        else:
+            self.client = connect_direct()
+            self.client.configureDebugVisualizer(pybullet.COV_ENABLE_GUI, 0)
+            if prepare is not None:
+                prepare(self.client)
         self._static_body = self._build_colliders()
         if visuals:  # only PyBullet's own cameras need them; the fast renderer reads the Scene
             self._build_visuals()

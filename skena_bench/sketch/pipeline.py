@@ -16,7 +16,7 @@ from skena_bench.scenes.types import Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers, marker_radius
 from skena_bench.sketch.occupancy import DenoiseConfig, OccupancyMap, denoise, occupancy_map
 from skena_bench.sketch.region import RouteRegion, route_region
-from skena_bench.sketch.route import route
+from skena_bench.sketch.route import passable_cells, route
 from skena_bench.sketch.strokes import FreehandStyle, draw_strokes, plan_strokes
 from skena_bench.sketch.styles import HighStyle, LowStyle, draw_low, free_polygons, wall_pieces
 from skena_bench.sketch.transform import CanvasTransform, Distortion, distorted, similarity
@@ -100,7 +100,9 @@ def stages(scene: Scene, episode: Episode, config: SketchConfig | None = None) -
     """Stages 1-2 for an episode: occupancy, layout, A* route and the kept region."""
     cfg = config or SketchConfig()
     occ, layout = layout_of(scene, cfg)
-    path = route(layout, episode.start_position, episode.goal_position, cfg.agent_radius)
+    key = ("route-passable", cfg.cell, cfg.agent_height, cfg.denoise, cfg.agent_radius)
+    passable = scene.memo(key, lambda: passable_cells(layout, cfg.agent_radius))
+    path = route(layout, episode.start_position, episode.goal_position, cfg.agent_radius, passable)
     return SketchStages(occupancy=occ, layout=layout, route=path, region=route_region(scene, layout, path))
 
 

@@ -6,14 +6,13 @@ import heapq
 import math
 
 import numpy as np
+from numba import njit
 from scipy import ndimage
 
 from skena_bench.config import TaskConfig
 from skena_bench.sketch.occupancy import OccupancyMap
 
 _TASK = TaskConfig()
-_SQRT2 = math.sqrt(2.0)
-_MOVES = [(-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0)] + [(dr, dc, _SQRT2) for dr in (-1, 1) for dc in (-1, 1)]
 
 
 def astar(passable: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -> list[tuple[int, int]]:
@@ -22,40 +21,56 @@ def astar(passable: np.ndarray, start: tuple[int, int], goal: tuple[int, int]) -
     for name, (r, c) in (("start", start), ("goal", goal)):
         if not (0 <= r < rows and 0 <= c < cols and passable[r, c]):
             raise ValueError(f"A* {name} cell {(r, c)} is not passable")
+    cells = _astar(np.ascontiguousarray(passable, dtype=np.bool_), int(start[0]), int(start[1]), int(goal[0]),
+                   int(goal[1]))  # fmt: skip
+    return [(int(r), int(c)) for r, c in cells]
 
-    def h(r: int, c: int) -> float:
-        dr, dc = abs(r - goal[0]), abs(c - goal[1])
-        return (dr + dc) + (_SQRT2 - 2) * min(dr, dc)
 
-    g = {start: 0.0}
-    parent: dict[tuple[int, int], tuple[int, int]] = {}
-    heap = [(h(*start), 0.0, start)]
-    closed = np.zeros_like(passable, dtype=bool)
-    while heap:
-        _, cost, node = heapq.heappop(heap)
-        if node == goal:
-            path = [node]
-            while node in parent:
-                node = parent[node]
-                path.append(node)
-            return path[::-1]
-        r, c = node
+@njit(cache=True)
+def _astar(passable, sr, sc, gr, gc):  # pragma: no cover - compiled
+    """The search behind ``astar``, compiled: the heap holds (f, g, row, col), so ties break as they always
+    did in the pure-Python version (by g, then row, then column), and the route is the same cell for cell."""
+    rows, cols = passable.shape
+    g = np.full((rows, cols), np.inf)
+    parent = np.full((rows, cols, 2), -1, dtype=np.int64)
+    closed = np.zeros((rows, cols), dtype=np.bool_)
+    sqrt2 = math.sqrt(2.0)
+    moves = ((-1, 0, 1.0), (1, 0, 1.0), (0, -1, 1.0), (0, 1, 1.0),
+             (-1, -1, sqrt2), (-1, 1, sqrt2), (1, -1, sqrt2), (1, 1, sqrt2))  # fmt: skip
+    dr0, dc0 = abs(sr - gr), abs(sc - gc)
+    g[sr, sc] = 0.0
+    heap = [((dr0 + dc0) + (sqrt2 - 2) * min(dr0, dc0), 0.0, sr, sc)]
+    while len(heap) > 0:
+        _, cost, r, c = heapq.heappop(heap)
+        if r == gr and c == gc:
+            path = [(r, c)]
+            while parent[r, c, 0] >= 0:
+                r, c = parent[r, c, 0], parent[r, c, 1]
+                path.append((r, c))
+            path.reverse()
+            return path
         if closed[r, c]:
             continue
         closed[r, c] = True
-        for dr, dc, step in _MOVES:
+        for dr, dc, step in moves:
             nr, nc = r + dr, c + dc
             if not (0 <= nr < rows and 0 <= nc < cols) or not passable[nr, nc] or closed[nr, nc]:
                 continue
             # No corner cutting: a diagonal needs both side cells passable.
-            if dr and dc and not (passable[r + dr, c] and passable[r, c + dc]):
+            if dr != 0 and dc != 0 and not (passable[r + dr, c] and passable[r, c + dc]):
                 continue
             new = cost + step
-            if new < g.get((nr, nc), math.inf):
-                g[(nr, nc)] = new
-                parent[(nr, nc)] = node
-                heapq.heappush(heap, (new + h(nr, nc), new, (nr, nc)))
-    return []
+            if new < g[nr, nc]:
+                g[nr, nc] = new
+                parent[nr, nc, 0], parent[nr, nc, 1] = r, c
+                hr, hc = abs(nr - gr), abs(nc - gc)
+                heapq.heappush(heap, (new + ((hr + hc) + (sqrt2 - 2) * min(hr, hc)), new, nr, nc))
+    return [(np.int64(0), np.int64(0)) for _ in range(0)]
+
+
+def passable_cells(layout: OccupancyMap, radius: float = _TASK.agent_radius) -> np.ndarray:
+    """bool (H, W): layout cells an agent of ``radius`` fits in (the same for every route in a layout)."""
+    return ndimage.distance_transform_edt(layout.free) * layout.cell > radius
 
 
 def route(
@@ -63,13 +78,14 @@ def route(
     start: tuple[float, float],
     goal: tuple[float, float],
     radius: float = _TASK.agent_radius,
+    passable: np.ndarray | None = None,
 ) -> np.ndarray:
     """World polyline (N, 2) of the A* route through the layout for an agent of ``radius``.
 
+    ``passable`` is ``passable_cells(layout, radius)``, for callers that keep it per layout.
     Raises ValueError when start or goal is off the layout or no route exists.
     """
-    clearance = ndimage.distance_transform_edt(layout.free) * layout.cell
-    passable = clearance > radius
+    passable = passable_cells(layout, radius) if passable is None else passable
     cells = []
     for name, point in (("start", start), ("goal", goal)):
         r, c = layout.to_cell(*point)
