@@ -28,6 +28,8 @@ EXAMPLES = {
     "ls splits": "example: skena-bench ls splits",
     "sketch show": "example: skena-bench sketch show --split val_unseen_high --episode 7 --out fig.png",
     "sketch import": "example: skena-bench sketch import --split val_seen_high --episode val_seen-00003 drawing.png",
+    "demos collect": "example: skena-bench demos collect --split train --episodes 2000 --workers 2 --out demos/train",
+    "demos verify": "example: skena-bench demos verify demos/train",
 }
 
 
@@ -79,6 +81,7 @@ def _bench(args: argparse.Namespace) -> int:
         renderers=tuple(args.renderers),
         worker_episodes=args.worker_episodes,
         agreement_scenes=args.agreement_scenes,
+        reset_episodes=args.reset_episodes,
     )
     print(format_report(report))
     if args.out:
@@ -236,6 +239,33 @@ def _sketch_import(args: argparse.Namespace) -> int:
     return 0
 
 
+def _demos_collect(args: argparse.Namespace) -> int:
+    from skena_bench.demos.collect import collect_demos
+    from skena_bench.demos.config import DemoConfig
+
+    config = DemoConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(DemoConfig)})
+    done = collect_demos(config, progress=not args.quiet)
+    t = done.index["totals"]
+    rate = 60 * done.transitions_collected / done.seconds if done.seconds else 0.0
+    per_million = t["bytes"] / 1e6 / (t["transitions"] / 1e6) if t["transitions"] else 0.0
+    print(f"{t['transitions']} transitions from {t['episodes']} episodes ({t['replaced_episodes']} replaced) in "
+          f"{t['shards']}/{t['shards_planned']} shards, {t['bytes'] / 1e6:.1f} MB ({per_million:.0f} MB per million "
+          f"transitions)")  # fmt: skip
+    print(f"this run: {done.transitions_collected} transitions in {done.seconds:.1f} s ({rate:,.0f} per minute)")
+    print(f"wrote {done.path}")
+    return 0
+
+
+def _demos_verify(args: argparse.Namespace) -> int:
+    from skena_bench.demos.store import DemoDataset
+
+    demos = DemoDataset(args.dir)
+    folders = demos.verify()
+    state = "complete" if demos.complete else "incomplete: resume it with `skena-bench demos collect ... --resume`"
+    print(f"{args.dir}: {len(folders)} shards, {len(demos)} transitions match their sha256 ({state})")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, one subcommand per job."""
     parser = argparse.ArgumentParser(prog="skena-bench", description="Sketch-map navigation benchmark.")
@@ -267,6 +297,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--seed", type=int, default=0, help="seed of the benchmark episodes and actions")
     b.add_argument("--renderers", nargs="+", choices=RENDERER_NAMES, default=["tiny", "fast"], help="renderers to time")
     b.add_argument("--worker-episodes", type=int, default=400, help="episodes per runner scaling run (0: skip)")
+    b.add_argument("--reset-episodes", type=int, default=60, help="episodes per reset timing (0: skip)")
     b.add_argument("--agreement-scenes", type=int, default=20, help="scenes for the fast-vs-tiny check (0: skip)")
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)
@@ -319,6 +350,25 @@ def build_parser() -> argparse.ArgumentParser:
     imp.add_argument("--size", type=int, default=256, help="stored sketch size in pixels (the env's sketch_size)")
     imp.add_argument("--keep-original", action="store_true", help="also keep the image file as given")
     imp.set_defaults(func=_sketch_import)
+
+    dm = sub.add_parser("demos", help="collect the shortest-path expert's demonstrations, or check a collection")
+    dmsub = dm.add_subparsers(dest="action", required=True)
+    dc = dmsub.add_parser("collect", help="play episodes with the expert and write checksummed shards",
+                          epilog=EXAMPLES["demos collect"])  # fmt: skip
+    from skena_bench.demos.config import DemoConfig
+
+    add_dataclass_options(
+        dc,
+        DemoConfig,
+        renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: fast)"},
+        sketch_style={"choices": ["low", "high", "random"]},
+    )
+    dc.add_argument("--quiet", action="store_true", help="no progress bar")
+    dc.set_defaults(func=_demos_collect)
+    dver = dmsub.add_parser("verify", help="check every shard of a collection against its sha256",
+                            epilog=EXAMPLES["demos verify"])  # fmt: skip
+    dver.add_argument("dir", help="the collection directory (its --out)")
+    dver.set_defaults(func=_demos_verify)
     return parser
 
 

@@ -15,8 +15,8 @@ LAYERS = [
     {"nav", "sim"},
     {"sketch"},
     {"dataset"},
-    {"dataset.build", "env", "agents", "vector"},
-    {"eval"},
+    {"dataset.build", "env", "agents", "vector", "sb3"},
+    {"eval", "demos"},
     {"bench", "cli"},
 ]
 """Bottom to top. A module may import its own layer and the ones below; the most specific name wins.
