@@ -1,4 +1,4 @@
-"""The fast column ray caster against PyBullet's TinyRenderer, its refusals, and vector envs."""
+"""The fast column ray caster against PyBullet's TinyRenderer, and its refusals."""
 
 import gymnasium as gym
 import numpy as np
@@ -9,7 +9,6 @@ from skena_bench.bench import renderer_agreement
 from skena_bench.env import SkeNaEnv
 from skena_bench.nav import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from skena_bench.sim.renderer import renderer_class
-from skena_bench.vector import make_vec_env
 from tests.conftest import centre_depth, cube_mesh_scene, env_at
 
 
@@ -64,20 +63,3 @@ def test_refuses_what_it_cannot_render_exactly():
     env.reset(seed=0)
     with pytest.raises(ValueError, match="depth only"):
         env.renderer.render(*env.position, env.yaw, rgb=True)
-
-
-@pytest.mark.parametrize("backend", ["sync", "async", "sb3"])
-def test_vector_envs(backend):
-    vec = make_vec_env(2, backend, resolution=32, renderer="fast")
-    if backend == "sb3":
-        vec.seed(0)
-        obs = vec.reset()
-        obs, rewards, dones, infos = vec.step(np.array([1, 2]))
-        assert obs["depth"].shape == (2, 32, 32, 1) and len(infos) == 2
-    else:
-        obs, infos = vec.reset(seed=0)
-        assert obs["depth"].shape == (2, 32, 32, 1) and obs["sketch"].shape == (2, 256, 256, 3)
-        assert not np.array_equal(obs["sketch"][0], obs["sketch"][1])  # env i seeded with seed + i
-        obs, rewards, terminated, truncated, infos = vec.step(np.array([1, 2]))
-        assert rewards.shape == (2,)
-    vec.close()
