@@ -1,7 +1,5 @@
 """The gymnasium contract: checkers, determinism, spaces, termination, info, errors."""
 
-import sys
-
 import gymnasium as gym
 import numpy as np
 import pytest
@@ -30,18 +28,6 @@ def test_passes_stable_baselines3_checker():
     env = gym.make("skena/SkeNa-v1", resolution=64).unwrapped
     sb3_check_env(env, warn=True)
     env.close()
-
-
-def test_sb3_backend_without_the_baselines_extra_says_what_to_install(monkeypatch):
-    from skena_bench.vector import make_vec_env
-
-    # What an install without the extra meets: None in sys.modules fails the import, also of the
-    # submodules an earlier test has imported.
-    for name in {"stable_baselines3", *(m for m in sys.modules if m.startswith("stable_baselines3."))}:
-        monkeypatch.setitem(sys.modules, name, None)
-    message = r"'sb3' backend needs stable_baselines3, which is not installed.*pip install \"skena-bench\[baselines\]\""
-    with pytest.raises(ModuleNotFoundError, match=message):
-        make_vec_env(2, "sb3", resolution=32)
 
 
 def rollout(env, actions):

@@ -83,12 +83,15 @@ def test_refusals_say_what_to_give():
         make_vec_env(2, "sync", wrappers=["TimeLimit"])
 
 
-def test_sb3_dummy_without_the_baselines_extra_says_what_to_install(monkeypatch):
+@pytest.mark.parametrize("backend", ["sb3", "sb3-dummy"])
+def test_sb3_backends_without_the_baselines_extra_say_what_to_install(monkeypatch, backend):
+    # What an install without the extra meets: None in sys.modules fails the import, also of the
+    # submodules an earlier test has imported.
     for name in {"stable_baselines3", *(m for m in sys.modules if m.startswith("stable_baselines3."))}:
         monkeypatch.setitem(sys.modules, name, None)
-    message = r"'sb3-dummy' backend needs stable_baselines3.*skena-bench\[baselines\].*or use the 'sync' backend"
+    message = rf"'{backend}' backend needs stable_baselines3.*pip install \"skena-bench\[baselines\]\".*or use the"
     with pytest.raises(ModuleNotFoundError, match=message):
-        make_vec_env(2, "sb3-dummy", resolution=32)
+        make_vec_env(2, backend, resolution=32)
 
 
 def test_each_env_of_a_val_split_plays_its_own_slice():
