@@ -27,6 +27,7 @@ import numpy as np
 
 from skena_bench.config import TaskConfig
 from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
+from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.vector import BACKENDS, make_vec_env
 
 
@@ -86,11 +87,13 @@ def time_vector_envs(num_envs: int, resolution: int, max_steps: int, args: Args)
     """Env steps/s (all envs together) of random moves for each backend, the best of ``args.repeats`` timings.
 
     The backends' vector envs live side by side and take turns, one timing each per round, so that a change in the
-    machine's load reaches all of them alike.
+    machine's load reaches all of them alike. Each backend gets its own seeds: the in-process ones share this
+    process's cache of recent scenes, and with the same seeds one would replay the scenes the other just built.
     """
     rng = np.random.default_rng(args.seed)
     moves = np.array([MOVE_FORWARD, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT])
-    vecs = {b: make_vec_env(num_envs, b, seed=args.seed, **env_kwargs(resolution, max_steps)) for b in args.backends}
+    kwargs = env_kwargs(resolution, max_steps)
+    vecs = {b: make_vec_env(num_envs, b, seed=args.seed + 1000 * k, **kwargs) for k, b in enumerate(args.backends)}
     for vec in vecs.values():
         vec.reset()
         for _ in range(20):  # warm up: numba's compiled ray caster loads in each worker
@@ -135,6 +138,7 @@ def time_ppo(policy: str, resolution: int, sketch_size: int, num_envs: int, back
     kwargs = env_kwargs(resolution, EXPERT_STEPS if expert else 500, sketch_size)
     best = 0.0
     for _ in range(args.repeats):
+        cached_apartment.cache_clear()  # every timing builds its scenes afresh, none inherits the last one's
         vec = make_vec_env(num_envs, backend, seed=args.seed, wrappers=[StopAsTurn] if expert else [], **kwargs)
         policy_kwargs = skena_policy_kwargs() if policy == "skena_policy_kwargs" else None
         model = PPO("MultiInputPolicy", vec, n_steps=args.n_steps, seed=args.seed, policy_kwargs=policy_kwargs)
