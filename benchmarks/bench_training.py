@@ -30,27 +30,6 @@ from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT
 from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.vector import BACKENDS, make_vec_env
 
-
-def arg(default, help: str, choices: tuple[str, ...] | None = None):
-    """A field of Args with its ``--help`` line."""
-    return field(default=default, metadata={"help": help, "choices": choices})
-
-
-@dataclass(frozen=True)
-class Args:
-    only: str = arg("", "run only the 'vec' or the 'ppo' table (both when empty)", ("", "vec", "ppo"))
-    backends: tuple[str, ...] = arg(tuple(BACKENDS), "vector-env backends to time", tuple(BACKENDS))
-    env_counts: tuple[int, ...] = arg((1, 2, 4), "numbers of envs per vector env")
-    resolutions: tuple[int, ...] = arg((64, 128), "depth image sizes (pixels) of the vector-env table")
-    episode_steps: tuple[int, ...] = arg((56, 500), "max_steps of the vector-env table: the expert's mean, the default")
-    vec_steps: int = arg(1000, "vector steps timed per vector-env row (each of its envs steps this often)")
-    ppo_steps: int = arg(512, "env steps of PPO.learn per PPO row")
-    n_steps: int = arg(128, "PPO's rollout length per env (batch_size 64 and n_epochs 10 stay SB3's defaults)")
-    torch_threads: int = arg(1, "torch threads; on a busy 2-core machine 2 make a batch-1 forward ~50x slower")
-    repeats: int = arg(2, "timings per row; the fastest is kept")
-    seed: int = arg(0, "seed of the envs, the actions and PPO")
-
-
 PPO_ROWS = [
     # policy, resolution, sketch size, envs, backend, episodes
     ("MultiInputPolicy", 128, 256, 1, "sb3-dummy", "as played"),
@@ -66,6 +45,28 @@ PPO_ROWS = [
     ("skena_policy_kwargs", 64, 64, 2, "sb3", "expert-length"),
 ]
 """The PPO table's rows."""
+
+
+def arg(default, help: str, choices: tuple[str, ...] | None = None):
+    """A field of Args with its ``--help`` line."""
+    return field(default=default, metadata={"help": help, "choices": choices})
+
+
+@dataclass(frozen=True)
+class Args:
+    only: str = arg("", "run only the 'vec' or the 'ppo' table (both when empty)", ("", "vec", "ppo"))
+    backends: tuple[str, ...] = arg(tuple(BACKENDS), "vector-env backends to time", tuple(BACKENDS))
+    env_counts: tuple[int, ...] = arg((1, 2, 4), "numbers of envs per vector env")
+    resolutions: tuple[int, ...] = arg((64, 128), "depth image sizes (pixels) of the vector-env table")
+    episode_steps: tuple[int, ...] = arg((56, 500), "max_steps of the vector-env table: the expert's mean, the default")
+    vec_steps: int = arg(1000, "vector steps timed per vector-env row (each of its envs steps this often)")
+    ppo_steps: int = arg(512, "env steps of PPO.learn per PPO row")
+    ppo_rows: tuple[int, ...] = arg(tuple(range(len(PPO_ROWS))), "which rows of PPO_ROWS to time (0-based)")
+    n_steps: int = arg(128, "PPO's rollout length per env (batch_size 64 and n_epochs 10 stay SB3's defaults)")
+    torch_threads: int = arg(1, "torch threads; on a busy 2-core machine 2 make a batch-1 forward ~50x slower")
+    repeats: int = arg(2, "timings per row; the fastest is kept")
+    seed: int = arg(0, "seed of the envs, the actions and PPO")
+
 
 EXPERT_STEPS = 56
 """The expert's average episode length on the train split (skena_bench.bench.bench_resets)."""
@@ -161,7 +162,7 @@ def ppo_table(args: Args) -> str:
     torch.set_num_threads(args.torch_threads)
     columns = ["policy", "resolution", "sketch", "envs", "episodes", "PPO.learn steps/s", "parameters", "checkpoint"]
     lines = [f"| {' | '.join(columns)} | mean ep. length |", "|---" * (len(columns) + 1) + "|"]
-    for policy, resolution, sketch_size, num_envs, backend, episodes in PPO_ROWS:
+    for policy, resolution, sketch_size, num_envs, backend, episodes in (PPO_ROWS[i] for i in args.ppo_rows):
         rate, parameters, megabytes, length = time_ppo(
             policy, resolution, sketch_size, num_envs, backend, episodes, args
         )

@@ -5,7 +5,7 @@
     from skena_bench.sb3 import skena_policy_kwargs
     from skena_bench.vector import make_vec_env
 
-    env = make_vec_env(1, "sb3-dummy", renderer="fast", resolution=64)
+    env = make_vec_env(1, "sb3-dummy", renderer="fast", resolution=64, sketch_size=64)
     model = PPO("MultiInputPolicy", env, policy_kwargs=skena_policy_kwargs())
     model.learn(10_000)
 

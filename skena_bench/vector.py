@@ -1,9 +1,11 @@
 """Parallel rollouts for training: several SkeNa envs behind one vector interface, in process or in subprocesses.
 
-from skena_bench.vector import make_vec_env
+    from skena_bench.vector import make_vec_env
 
-if __name__ == "__main__":  # needed by the subprocess backends, see make_vec_env
-    vec = make_vec_env(2, "sb3", seed=0, renderer="fast", resolution=64)
+    if __name__ == "__main__":  # needed with the subprocess backends ("async", "sb3"), see make_vec_env
+        vec = make_vec_env(2, "sb3-dummy", seed=0, renderer="fast", resolution=64, sketch_size=64)
+
+``BACKENDS`` names the four ways to run the envs; ``SubEnvResets`` is what each env does on its resets.
 """
 
 from __future__ import annotations
@@ -147,8 +149,10 @@ def make_vec_env(
     ``seed``: env i's first reset is seeded with ``seed + i``; ``vec.reset(seed=s)`` (gymnasium) or ``vec.seed(s)``
     (SB3) does the same at any later reset. Without it every env draws its own entropy.
 
-    On two cores the in-process backends step faster than the subprocess ones (``benchmarks/bench_training.py``
-    measures all four). The subprocess backends start their workers with ``spawn``, never ``fork`` (a forked
+    On two cores, prefer the in-process backends: with long episodes they step 1.4-2.7x faster than the subprocess
+    ones, which only draw level when short episodes make resets the main cost, and under PPO, whose learner needs a
+    core, two in-process envs beat two subprocesses (``python benchmarks/bench_training.py`` measures all four). The
+    subprocess backends start their workers with ``spawn``, never ``fork`` (a forked
     PyBullet client, numba or torch thread pool is not safe), and spawn re-imports the main module in every worker:
     a script must build the vector env under ``if __name__ == "__main__":``, or each worker runs the script again and
     multiprocessing stops with "An attempt has been made to start a new process before the current process has
