@@ -172,6 +172,8 @@ def _eval(args: argparse.Namespace) -> int:
     agent = results["agent"]
     print(f"\n{agent['name']} {agent['version']}{' (privileged)' if agent['privileged'] else ''} on {results['split']}"
           f"  [{results['dataset']['version']}, task v{results['task']['version']}, seed {config.seed}]")  # fmt: skip
+    if config.sketch_shuffle:
+        print("sketch-shuffle control: every episode was shown another episode's sketch; not the agent's result")
     print(format_table(results["aggregates"]))
     print(f"wrote {path}")
     errors = results["aggregates"]["errors"]

@@ -18,7 +18,7 @@ from gymnasium import spaces
 from skena_bench.config import OdometryNoise, TaskConfig
 from skena_bench.core import MOVE_FORWARD, STOP, TURN_LEFT, TURN_RIGHT, Episode, SketchStyle, as_action
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, EpisodeConstraints, sample_episode
-from skena_bench.dataset.splits import check_split
+from skena_bench.dataset.splits import VAL_SPLITS, check_split
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import InvalidArgument, did_you_mean
 from skena_bench.metrics import EpisodeMeasure
@@ -85,6 +85,54 @@ TRAIN_REPLACEMENT_STRIDE = 7919
 """A train episode whose sketch fails the checks is replaced by episode ``(i + k * stride) % N``, k = 1, 2, ..."""
 
 
+SKETCH_SHUFFLE_SEED = 0
+"""Seed of the fixed sketch-shuffle permutation (``sketch_derangement``); part of the control's definition."""
+
+
+def sketch_derangement(scene_ids: Sequence[str], seed: int = SKETCH_SHUFFLE_SEED) -> np.ndarray:
+    """The sketch-shuffle permutation of a split: episode ``i`` is shown the sketch of episode ``p[i]``.
+
+    ``scene_ids[i]`` is the scene of the split's episode ``i``. ``p`` has no fixed point, and ``p[i]`` lies in
+    another scene than ``i`` for every ``i`` whenever that is possible at all (no scene holds more than half
+    the episodes: true of every shipped val split); otherwise as few episodes as the greedy repair below
+    reaches keep a sketch of their own scene (never their own sketch). ``p`` depends only on the scene list
+    and ``seed``: numpy's ``default_rng(seed).permutation(n)``, then, for each episode in order whose
+    target is itself or in its own scene, a swap of targets with the first episode (in a second fixed random
+    order) for which the swap strictly lowers the pair's cost (2 for a fixed point, 1 for the same scene,
+    0 otherwise) and leaves neither a fixed point; repeated until no swap helps. Such a swap always exists for
+    a fixed point, and for a same-scene target when no scene holds more than half the episodes, so the result
+    is a derangement, cross-scene where possible.
+    """
+    scenes = list(scene_ids)
+    n = len(scenes)
+    if n < 2:
+        raise InvalidArgument(
+            f"a sketch shuffle needs at least 2 episodes to swap sketches between; this split has {n}"
+        )
+    rng = np.random.default_rng(seed)
+    p = [int(t) for t in rng.permutation(n)]
+    order = [int(j) for j in rng.permutation(n)]
+
+    def cost(i: int, target: int) -> int:
+        return 2 if target == i else int(scenes[target] == scenes[i])
+
+    improved = True
+    while improved:
+        improved = False
+        for i in range(n):
+            if cost(i, p[i]) == 0:
+                continue
+            for j in order:
+                if j == i:
+                    continue
+                new_i, new_j = cost(i, p[j]), cost(j, p[i])
+                if new_i < 2 and new_j < 2 and new_i + new_j < cost(i, p[i]) + cost(j, p[j]):
+                    p[i], p[j] = p[j], p[i]
+                    improved = True
+                    break
+    return np.asarray(p, dtype=np.int64)
+
+
 WORLDS_KEPT = 8
 """Scenes whose PyBullet world and renderer an env keeps, least recently used out first (a world of a
 procedural scene holds about 30 MB, most of it the PyBullet client, which the next world reuses)."""
@@ -134,6 +182,13 @@ class SkeNaEnv(gym.Env):
     ``options={"episode": Episode, "scene": Scene}`` to play any given episode.
     ``sketch_style`` picks the style of sketches drawn on the fly: ``"low"``,
     ``"high"`` or ``"random"`` (either, from ``np_random``).
+
+    ``sketch_shuffle=True`` (val splits only) is the sketch-shuffle control of SPEC section 7: episode ``i``
+    is played in its own scene, from its own start to its own goal, and measured against them, but the
+    observation's ``sketch``, ``sketch_start``, ``sketch_goal`` and ``sketch_heading`` are those of episode
+    ``sketch_permutation[i]`` of the same split (a fixed derangement, cross-scene where possible: see
+    ``sketch_derangement``). ``sketch_episode`` and ``info["sketch_episode_id"]`` name the episode whose
+    sketch is shown.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 8}
@@ -155,10 +210,21 @@ class SkeNaEnv(gym.Env):
         sketch_style: str = "random",
         user_sketches: str | None = None,
         expert_labels: bool = False,
+        sketch_shuffle: bool = False,
     ):
         self.split = check_split(split) if split is not None else None
+        if sketch_shuffle and self.split not in VAL_SPLITS:
+            raise InvalidArgument(
+                f"sketch_shuffle=True with split={split!r}: the sketch-shuffle control plays each episode of a val "
+                f"split with another episode's shipped sketch; give one of {', '.join(VAL_SPLITS)}"
+            )
         self.dataset = Dataset(data) if split is not None else None
         self._split_view = self.dataset.split(split) if self.dataset is not None and split is not None else None
+        self.sketch_shuffle = bool(sketch_shuffle)
+        self.sketch_permutation: np.ndarray | None = (
+            sketch_derangement([e.scene_id for e in self._split_view.episodes]) if self.sketch_shuffle else None
+        )
+        """With ``sketch_shuffle``: episode ``i`` of the split shows the sketch of episode ``sketch_permutation[i]``."""
         if sketch_style not in ("low", "high", "random"):
             raise InvalidArgument(f"sketch_style={sketch_style!r}; choose 'low', 'high' or 'random'")
         self.sketch_style = sketch_style
@@ -216,6 +282,7 @@ class SkeNaEnv(gym.Env):
         self._trajectory: list[tuple[float, float]] | None = None
         self._distance: float | None = None
         self._sketch_obs: dict[str, np.ndarray] | None = None
+        self._sketch_episode: Episode | None = None
 
         cam = self.task.camera
         obs = {
@@ -272,6 +339,12 @@ class SkeNaEnv(gym.Env):
         return {k: v.copy() for k, v in self._sketch_obs.items()}
 
     @property
+    def sketch_episode(self) -> Episode | None:
+        """The episode whose sketch the agent is shown: the current one, or its shuffled partner with
+        ``sketch_shuffle`` (see ``sketch_permutation``); None before the first ``reset``."""
+        return self._sketch_episode
+
+    @property
     def measure(self) -> EpisodeMeasure:
         """The current episode's metrics so far (read it, do not change it); set by ``reset``."""
         if self._measure is None:
@@ -322,6 +395,13 @@ class SkeNaEnv(gym.Env):
         super().reset(seed=seed)
         options = options or {}
         sketch = None
+        if "episode" in options and self.sketch_shuffle:
+            raise InvalidArgument(
+                "options={'episode': ...} with sketch_shuffle=True: a given episode has no shuffled partner; "
+                "play the split's episodes by index (options={'episode_index': i}) or make the env without "
+                "sketch_shuffle"
+            )
+        sketch_episode = None
         if "episode" in options:
             episode: Episode = options["episode"]
             scene = options.get("scene") or (
@@ -339,10 +419,13 @@ class SkeNaEnv(gym.Env):
                     raise InvalidArgument(
                         f"episode_index {self._cursor} outside 0..{len(episodes) - 1} of {self.split}"
                     )
-            episode = episodes[self._cursor % len(episodes)]
+            index = self._cursor % len(episodes)
+            episode = episodes[index]
             self._cursor += 1
             scene = self.dataset.scene(episode.scene_id)
-            sketch = self._shipped_sketch(episode)
+            if self.sketch_permutation is not None:  # the control: another episode's sketch, this episode's task
+                sketch_episode = episodes[int(self.sketch_permutation[index])]
+            sketch = self._shipped_sketch(sketch_episode or episode)
         elif self._split_view is not None:
             index = options.get("episode_index")
             episode, scene, sketch = self._train_episode(None if index is None else _episode_index(index))
@@ -352,6 +435,7 @@ class SkeNaEnv(gym.Env):
         if sketch is None:
             sketch = self._sketch_from_pipeline(scene, episode)
         self._episode = episode
+        self._sketch_episode = sketch_episode or episode
         t = self.task
         self._grid = scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
         self._field = self._geodesics.field(self._grid, episode.goal_position)
@@ -367,7 +451,7 @@ class SkeNaEnv(gym.Env):
             distance_to_goal=self._distance,
         )
         self._sketch_obs = sketch
-        self._goal_in_start_frame = np.asarray(self._to_start_frame(*episode.goal_position), dtype=np.float32)
+        self._goal_in_start_frame = np.asarray(self.to_start_frame(*episode.goal_position), dtype=np.float32)
         self._done = False
         self._expert_action = self._expert_now() if self._wants_expert else None
         return self._observation(), self._info(collided=False)
@@ -389,8 +473,9 @@ class SkeNaEnv(gym.Env):
             lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1),
         )
 
-    def _to_start_frame(self, x: float, y: float) -> tuple[float, float]:
-        """World (x, y) in the start frame of the episode: x forward, y left of the start pose (the frame of pose)."""
+    def to_start_frame(self, x: float, y: float) -> tuple[float, float]:
+        """World (x, y) in the start frame of the current episode: x forward, y left of the start pose (the
+        frame of ``pose`` and of ``info["goal"]``)."""
         assert self._episode is not None
         sx, sy = self._episode.start_position
         c, s = math.cos(self._episode.start_heading), math.sin(self._episode.start_heading)
@@ -545,7 +630,7 @@ class SkeNaEnv(gym.Env):
     def true_relative_pose(self) -> tuple[float, float, float]:
         """Noise-free pose relative to the start: (x forward, y left, yaw)."""
         assert self._episode is not None
-        x, y = self._to_start_frame(self._x, self._y)
+        x, y = self.to_start_frame(self._x, self._y)
         return x, y, wrap_angle(self.yaw - self._episode.start_heading)
 
     # -- observations ----------------------------------------------------
@@ -577,6 +662,9 @@ class SkeNaEnv(gym.Env):
         }
         if self._expert_action is not None:
             info["expert_action"] = self._expert_action
+        if self.sketch_shuffle:
+            assert self._sketch_episode is not None
+            info["sketch_episode_id"] = self._sketch_episode.episode_id
         return info
 
     def render(self) -> np.ndarray | None:

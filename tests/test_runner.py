@@ -39,7 +39,9 @@ def test_every_package_folder_is_installed():
     """pyproject.toml lists the packages by hand (the baselines/ folder installs as skena_baselines)."""
     setuptools = tomllib.loads((REPO / "pyproject.toml").read_text())["tool"]["setuptools"]
     folders = {p.parent.relative_to(REPO).as_posix() for p in (REPO / "skena_bench").rglob("*.py")}
-    assert set(setuptools["packages"]) == {f.replace("/", ".") for f in folders} | {"skena_baselines"}
+    baselines = {p.parent.relative_to(REPO / "baselines").as_posix() for p in (REPO / "baselines").rglob("*.py")}
+    installed = {"skena_baselines" if b == "." else "skena_baselines." + b.replace("/", ".") for b in baselines}
+    assert set(setuptools["packages"]) == {f.replace("/", ".") for f in folders} | installed
     assert setuptools["package-dir"] == {"skena_baselines": "baselines"}
 
 

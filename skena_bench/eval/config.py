@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from skena_bench.config import TaskConfig
-from skena_bench.dataset.splits import check_split
+from skena_bench.dataset.splits import VAL_SPLITS, check_split
 from skena_bench.errors import RunError
 from skena_bench.eval.backends import check_backend
 from skena_bench.sim.renderer import RENDERERS
@@ -40,6 +40,8 @@ class EvalConfig:
     """Depth camera resolution in pixels (None: the agent's ``resolution`` attribute, else 128)."""
     sketch_size: int | None = None
     """Sketch image size in pixels (None: the agent's ``sketch_size`` attribute, else 256)."""
+    rgb: bool | None = None
+    """Also render the RGB camera (None: the agent's ``rgb`` attribute, else off); needs a renderer that draws RGB."""
     checkpoint: str | None = None
     """Passed to the agent's constructor as ``checkpoint=``."""
     fail_fast: bool = False
@@ -56,15 +58,20 @@ class EvalConfig:
     """Seconds one whole episode may take before it is a Timeout error (0: no limit)."""
     allow_modified_data: bool = False
     """Run on data that does not match its manifest; the results are then marked not comparable."""
+    sketch_shuffle: bool = False
+    """The sketch-shuffle control (SPEC section 7): each episode is played in its own scene, start and goal, but
+    shown the sketch of another episode of the same split (a fixed derangement, see ``env.sketch_derangement``).
+    The results file records it, and the leaderboard lists such runs apart as controls, never ranked."""
     backend: str = "local"
     """Where the episodes are played: local (worker processes on this machine)."""
 
     def results_path(self) -> Path:
-        """Where the results file goes."""
+        """Where the results file goes (a sketch-shuffle control's default name ends in ``_sketch-shuffle``)."""
         if self.out:
             return Path(self.out)
         safe = Path(self.agent.rpartition(":")[2] or self.agent).stem.replace("/", "_")
-        return Path("results") / f"{safe}_{self.split}.json"
+        control = "_sketch-shuffle" if self.sketch_shuffle else ""
+        return Path("results") / f"{safe}_{self.split}{control}.json"
 
     def identity(self) -> dict[str, Any]:
         """What a resumed run must share with the one it continues (with the agent's code and the data)."""
@@ -76,13 +83,20 @@ class EvalConfig:
             "renderer": self.renderer,
             "resolution": self.resolution,
             "sketch_size": self.sketch_size,
+            "rgb": bool(self.rgb),
             "checkpoint": self.checkpoint,
             "data": self.data,
+            "sketch_shuffle": self.sketch_shuffle,
         }
 
     def check(self) -> None:
         """RunError for a setting no run could use, before anything is read or written."""
         check_split(self.split)
+        if self.sketch_shuffle and self.split not in VAL_SPLITS:
+            raise RunError(
+                f"--sketch-shuffle with --split {self.split}: the control swaps the shipped sketches of a val split; "
+                f"choose one of {', '.join(VAL_SPLITS)}"
+            )
         if not _is_int(self.workers) or self.workers < 1:
             raise RunError(f"--workers {self.workers!r}: give a whole number of at least 1")
         if not _is_int(self.seed) or self.seed < 0:
@@ -95,6 +109,7 @@ class EvalConfig:
                 raise RunError(f"--{name.replace('_', '-')} {value!r}: give a whole number of pixels, e.g. 128")
         if self.renderer not in RENDERERS:
             raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
+        check_backend(self.backend)
         for name in ("step_timeout", "episode_timeout"):
             value = getattr(self, name)
             if value is not None and not value >= 0:
@@ -106,9 +121,8 @@ class EvalConfig:
 
     def task(self) -> TaskConfig:
         """The task config the env runs with: the default task at this run's sizes."""
-        return dataclasses.replace(TaskConfig(), sketch_size=self.sketch_size or 256).with_resolution(
-            self.resolution or 128
-        )
+        task = dataclasses.replace(TaskConfig(), sketch_size=self.sketch_size or 256, rgb=bool(self.rgb))
+        return task.with_resolution(self.resolution or 128)
 
     def for_agent(self, agent: Any) -> EvalConfig:
         """This config with the sizes the agent was trained with filled in (its ``resolution`` and
@@ -123,10 +137,12 @@ class EvalConfig:
                     "leave the option out to use the agent's"
                 )
             sizes[name] = int(given or wanted or default)
-        resolved = dataclasses.replace(self, **sizes)
+        wants_rgb = bool(getattr(agent, "rgb", False))
+        if self.rgb is False and wants_rgb:
+            raise RunError("the agent reads the RGB camera; leave out the option that turned it off")
+        resolved = dataclasses.replace(self, **sizes, rgb=bool(self.rgb) or wants_rgb)
         resolved.check()
         return resolved
-        check_backend(self.backend)
 
 
 def _is_int(value: Any) -> bool:

@@ -31,7 +31,7 @@ class EpisodeProgress:
 
     INDEX, STARTED, ACTING_SINCE, CALL, STEPS, PATH, COLLISIONS, DTG, STOPPED = range(9)
     SLOTS = 9
-    CALLS = ("reset()", "act()")
+    CALLS = ("reset()", "act()", "trace()")
 
     def __init__(self, slots: Any | None = None):
         """Over ``slots`` (a shared ``multiprocessing.Array`` of SLOTS doubles, set up by ``clear``) or a new list."""
@@ -62,7 +62,7 @@ class EpisodeProgress:
 
     @contextmanager
     def acting(self, call: int) -> Iterator[None]:
-        """Around an agent call (0 reset, 1 act): the runner times it."""
+        """Around an agent call (0 reset, 1 act, 2 trace): the runner times it."""
         self.slots[self.CALL] = call
         self.slots[self.ACTING_SINCE] = time.monotonic()
         try:
@@ -125,6 +125,23 @@ def episode_record(
     )
 
 
+def fetch_trace(agent, progress: EpisodeProgress) -> tuple[Any, str | None]:
+    """(what the agent's optional ``trace()`` returns, None) after an episode, or (None, why it failed).
+
+    Called only when the episode is recorded, after its last step and before the next ``reset``, timed like any
+    agent call; an agent without ``trace`` gives (None, None). A failing ``trace()`` never fails the episode:
+    its error goes into the trace file instead.
+    """
+    trace = getattr(agent, "trace", None)
+    if not callable(trace):
+        return None, None
+    try:
+        with progress.acting(2):
+            return trace(), None
+    except BaseException as exc:  # noqa: BLE001 - as in act(): an agent's SystemExit is its error too
+        return None, f"{type(exc).__name__}: {exc}"
+
+
 def play_episode(
     env: SkeNaEnv,
     agent,
@@ -134,7 +151,13 @@ def play_episode(
     recorder: Callable | None = None,
     progress: EpisodeProgress | None = None,
 ) -> dict[str, Any]:
-    """Play split episode ``index``; the per-episode record (the agent's errors recorded, not raised)."""
+    """Play split episode ``index``; the per-episode record (the agent's errors recorded, not raised).
+
+    With a ``recorder`` it is called after the episode as ``recorder(env, record, depth_frames, poses=...,
+    trace=..., trace_error=...)``: ``poses`` are the true world (x, y, yaw) before every ``act()`` call and at
+    the end; ``trace`` is what the agent's optional ``trace()`` returned and ``trace_error`` why it failed
+    (both None for an agent without one; see ``fetch_trace``).
+    """
     progress = progress or EpisodeProgress()
     t0 = time.perf_counter()
     progress.begin(index)
@@ -152,6 +175,7 @@ def play_episode(
         )
     error = None
     frames = [obs["depth"].copy()] if recorder is not None else None
+    poses = [(*env.position, env.yaw)] if recorder is not None else None
     try:
         with progress.acting(0):
             agent.reset(EpisodeStart(episode=episode, seed=seed, task=env.task, privileged=access))
@@ -165,6 +189,7 @@ def play_episode(
             progress.stepped(env.measure)
             if frames is not None:
                 frames.append(obs["depth"].copy())  # copies: the agent may change the arrays it is given
+                poses.append((*env.position, env.yaw))
             if terminated or truncated:
                 break
     except BaseException as exc:  # noqa: BLE001 - an agent's SystemExit or KeyboardInterrupt is its error too
@@ -172,7 +197,8 @@ def play_episode(
     result = env.measure.result(aborted=error is not None)
     record = episode_record(episode, index, seed, result, time.perf_counter() - t0, error)
     if recorder is not None:
-        recorder(env, record, frames)
+        trace, trace_error = fetch_trace(agent, progress)  # in this process, before the next reset clears it
+        recorder(env, record, frames, poses=poses, trace=trace, trace_error=trace_error)
     return record
 
 
@@ -189,7 +215,9 @@ def play_quota(
         renderer=config.renderer,
         resolution=config.task().camera.width,
         sketch_size=config.task().sketch_size,
+        rgb=config.task().rgb,
         data=config.data,
+        sketch_shuffle=config.sketch_shuffle,
     )
     try:
         agent, info = make_agent(config.agent, config.checkpoint)

@@ -7,7 +7,9 @@ every episode of that split exactly once, on data that matched its manifest; oth
 are listed apart. Rows are ranked only against rows of the same task version and dataset
 (version and full hash). A row is an agent's full identity, not its display name, and a
 file claiming a built-in agent's name must be that built-in. A second submission of the
-same identity, split and status replaces the older one, with a warning.
+same identity, split and status replaces the older one, with a warning. A sketch-shuffle control (a run
+whose every episode was shown another episode's sketch, ``run.sketch_shuffle``) is never ranked: it is listed
+apart, as a control beside the agent's real result, and the CSV's ``sketch_shuffle`` column marks it.
 """
 
 from __future__ import annotations
@@ -38,6 +40,11 @@ install copies unchanged, so it differs only where the code differs (a local edi
 AGENT = [*IDENTITY, "privileged"]
 RANKED, PARTIAL, MODIFIED = "ranked", "partial", "modified data"
 """A run's status: only ranked runs are ranked; the others are listed apart."""
+CONTROL = "sketch-shuffle control"
+"""The status of a complete sketch-shuffle run on unmodified data: a control, listed apart, never ranked (a partial
+or modified-data control keeps that status; its ``sketch_shuffle`` column says it is a control)."""
+CONTROL_LABEL = " [sketch-shuffle]"
+"""Appended to the label of every sketch-shuffle row in the Markdown."""
 BUILTIN_DISTRIBUTION = "skena-bench"
 CSV_FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
 """First characters that make a spreadsheet read a CSV cell as a formula."""
@@ -113,11 +120,19 @@ def _embedded_split_ids(split: str) -> frozenset[str] | None:
         return None
 
 
+def sketch_shuffled(r: ResultsFile) -> bool:
+    """Whether the run is a sketch-shuffle control (files written before the option existed are not)."""
+    return bool(r["run"].get("sketch_shuffle", False))
+
+
 def _status(r: ResultsFile, complete: bool) -> str:
-    """RANKED, PARTIAL or MODIFIED: data that did not match its manifest outranks completeness."""
+    """RANKED, CONTROL, PARTIAL or MODIFIED: data that did not match its manifest outranks completeness, and a
+    complete sketch-shuffle run is a control, not a ranked result."""
     if not r["dataset"]["comparable"]:
         return MODIFIED
-    return RANKED if complete else PARTIAL
+    if not complete:
+        return PARTIAL
+    return CONTROL if sketch_shuffled(r) else RANKED
 
 
 def _run_row(r: ResultsFile, path: Path, status: str) -> dict[str, Any]:
@@ -135,6 +150,7 @@ def _run_row(r: ResultsFile, path: Path, status: str) -> dict[str, Any]:
         "privileged": agent["privileged"],
         "split": r["split"],
         "status": status,
+        "sketch_shuffle": sketch_shuffled(r),
         "episodes": agg["episodes"],
         "errors": agg["errors"],
         "end_time": r["end_time"],
@@ -164,17 +180,18 @@ def runs_table(paths: Iterable[str | Path]) -> pd.DataFrame:
             warnings.warn(f"skipping {path}: {refused}", stacklevel=2)
             continue
         rows.append(_run_row(r, path, _status(r, _complete(r, embedded_hash, embedded_ids))))
-    columns = [*GROUP, *AGENT, "split", "status", "episodes", "errors", "end_time", "file"]
+    columns = [*GROUP, *AGENT, "split", "status", "sketch_shuffle", "episodes", "errors", "end_time", "file"]
     table = pd.DataFrame(rows, columns=columns + [c for _, m in METRICS for c in (m, f"{m} ci95")])
     if table.empty:
         return table
     table = table.sort_values("end_time", kind="stable")
-    # status is part of the key: a partial or modified run never replaces a complete one of the same identity
-    dup = table.duplicated([*GROUP, *AGENT, "split", "status"], keep="last")
+    # status and sketch_shuffle are part of the key: a partial or modified run never replaces a complete one of the
+    # same identity, nor a sketch-shuffle control the agent's real result (or the other way round)
+    dup = table.duplicated([*GROUP, *AGENT, "split", "status", "sketch_shuffle"], keep="last")
     for _, row in table[dup].iterrows():
         warnings.warn(
             f"{row['file']}: an older submission of {row['agent']} {row['agent_version']} ({row['spec']}) on "
-            f"{row['split']}; the newest one is used",
+            f"{row['split']}{' (sketch-shuffle control)' if row['sketch_shuffle'] else ''}; the newest one is used",
             stacklevel=2,
         )
     return table[~dup].reset_index(drop=True)
@@ -184,12 +201,13 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     """Wide table: one row per identity, dataset and status, ``<split> <metric>`` columns, ranked within datasets.
 
     Only ``ranked`` rows get a rank, by mean SR over the val splits (then mean SPL), agents missing a split
-    after complete ones; partial and modified-data rows follow them with no rank.
+    after complete ones; partial and modified-data rows follow them with no rank, then the sketch-shuffle
+    controls (``sketch_shuffle`` true), also with no rank.
     """
     val = runs[runs["split"].isin(VAL_SPLITS)]
     if val.empty:
         return pd.DataFrame()
-    index = [*GROUP, *AGENT, "status"]
+    index = [*GROUP, *AGENT, "status", "sketch_shuffle"]
     wide = val.set_index([*index, "split"])[[m for _, m in METRICS] + ["episodes"]].unstack("split")
     wide.columns = [f"{split} {metric}" for metric, split in wide.columns]
     ordered = [f"{s} {m}" for s in VAL_SPLITS for m in (*[m for _, m in METRICS], "episodes") if f"{s} {m}" in wide]
@@ -200,12 +218,14 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     wide["mean SR"] = sr.mean(axis=1)
     wide["mean SPL"] = spl.mean(axis=1)
     wide["unranked"] = wide["status"] != RANKED
-    order = {**dict.fromkeys(GROUP, True), "unranked": True, "splits": False, "mean SR": False, "mean SPL": False}
-    wide = wide.sort_values(list(order), ascending=list(order.values()))
+    wide["incomplete"] = ~wide["status"].isin([RANKED, CONTROL])  # complete controls before partial ones
+    order = {**dict.fromkeys(GROUP, True), "unranked": True, "sketch_shuffle": True, "incomplete": True,
+             "splits": False, "mean SR": False, "mean SPL": False}  # fmt: skip
+    wide = wide.sort_values(list(order), ascending=list(order.values())).drop(columns="incomplete")
     ranked = ~wide.pop("unranked")
     wide["rank"] = pd.Series(pd.NA, index=wide.index, dtype="Int64")
     wide.loc[ranked, "rank"] = wide[ranked].groupby(GROUP).cumcount() + 1
-    front = [*GROUP, "rank", "status", *AGENT, "splits", "mean SR", "mean SPL"]
+    front = [*GROUP, "rank", "status", *AGENT, "sketch_shuffle", "splits", "mean SR", "mean SPL"]
     return wide[front + [c for c in wide.columns if c not in front]].reset_index(drop=True)
 
 
@@ -237,14 +257,16 @@ DISAMBIGUATION: dict[str, Callable[[str], str]] = {
 
 
 def agent_labels(board: pd.DataFrame) -> pd.Series:
-    """Display label per row: ``name version``, plus what tells apart agents sharing both, plus † if privileged."""
+    """Display label per row: ``name version``, plus what tells apart agents sharing both, plus † if privileged,
+    plus ``[sketch-shuffle]`` for a sketch-shuffle control."""
     labels = board["agent"] + " " + board["agent_version"]
     for _, same in board.groupby(["agent", "agent_version"]):
         differing = [key for key in DISAMBIGUATION if same[key].nunique() > 1]
         for i, row in same.iterrows():
             if differing:
                 labels[i] += " (" + ", ".join(DISAMBIGUATION[key](row[key]) for key in differing) + ")"
-    return labels + board["privileged"].map({True: " †", False: ""})
+    labels = labels + board["privileged"].map({True: " †", False: ""})
+    return labels + board["sketch_shuffle"].map({True: CONTROL_LABEL, False: ""})
 
 
 def _markdown_table(rows: pd.DataFrame, first: str, splits: list[str], labels: pd.Series) -> list[str]:
@@ -266,7 +288,9 @@ FOOTNOTE = (
     "SoftSPL-paper (SoftSPL as the paper scores it): as SoftSPL but a successful episode's progress counts as 1; "
     "the variant to set beside the paper's tables. † privileged (uses the true map or pose): an upper bound, not a "
     "competitor. Only runs holding every episode of their split once, on unmodified data, are ranked; partial runs "
-    "and runs on modified data are listed apart.\n"
+    "and runs on modified data are listed apart. [sketch-shuffle] marks a sketch-shuffle control (each episode played "
+    "with another episode's sketch of its split): an agent that scores as well there is not using the sketch; "
+    "controls are never ranked.\n"
 )
 
 
@@ -281,10 +305,15 @@ def to_markdown(board: pd.DataFrame) -> str:
                    f"(dataset hash {markdown_cell(digest[:12])})\n")  # fmt: skip
         splits = [s for s in VAL_SPLITS if f"{s} SR" in group and group[f"{s} SR"].notna().any()]
         ranked = group["status"] == RANKED
+        control = group["sketch_shuffle"].astype(bool)
+        apart = ~ranked & ~control
         if ranked.any():
             out += [*_markdown_table(group[ranked], "rank", splits, labels), ""]
-        if not ranked.all():
-            out += ["Listed apart, not ranked:\n", *_markdown_table(group[~ranked], "status", splits, labels), ""]
+        if apart.any():
+            out += ["Listed apart, not ranked:\n", *_markdown_table(group[apart], "status", splits, labels), ""]
+        if control.any():
+            out += ["Sketch-shuffle controls (each episode played with another episode's sketch of its split), "
+                    "not ranked:\n", *_markdown_table(group[control], "status", splits, labels), ""]  # fmt: skip
     out.append(FOOTNOTE)
     return "\n".join(out)
 

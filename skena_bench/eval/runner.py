@@ -193,8 +193,10 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         if done:
             if not config.resume:
                 raise RunError(f"a partial run is saved in {side}; pass --resume to continue it, or delete the file")
-            if header is None or header["header"] != identity:
-                what = _resume_mismatch(header["header"], identity) if header else "it has no header"
+            # a sidecar written before sketch_shuffle and rgb existed holds normal depth-only episodes
+            found = {"sketch_shuffle": False, "rgb": False, **header["header"]} if header else None
+            if found is None or found != identity:
+                what = _resume_mismatch(found, identity) if found else "it has no header"
                 raise RunError(
                     f"{side} belongs to a different run ({what}); resume it with the same agent code, checkpoint, "
                     "data and settings, or delete it to start afresh"
@@ -233,6 +235,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
                 episode_timeout=config.episode_timeout,
                 allow_modified_data=config.allow_modified_data,
                 backend=config.backend,
+                sketch_shuffle=config.sketch_shuffle,
             ),
             environment=_environment(),
             start_time=started,

@@ -109,6 +109,7 @@ class _RunOptional(TypedDict, total=False):
     allow_modified_data: bool  # whether data not matching the manifest was allowed
     migrated_from: int  # schema_version the file was migrated from (pre-release files)
     backend: str  # where the episodes were played (local, ...)
+    sketch_shuffle: bool  # the sketch-shuffle control: each episode shown another episode's sketch; absent: false
 
 
 class RunBlock(_RunOptional):

@@ -1,0 +1,107 @@
+"""Tables for SkeNavigator's model card and the README, from results files and ``--record`` traces.
+
+    python -m skena_baselines.skenavigator.report leaderboard/results --agents random skenavigator \\
+        [--traces DIR]
+
+Prints, per split, each agent's SR, SPL, SoftSPL and DTG with their 95 % confidence half-widths, steps and
+milliseconds per step (each episode's wall time, reset and env included, over its steps), the sketch-shuffle
+controls beside the real runs, and whether each agent's SR and SPL intervals lie clear above the first agent's
+(the baseline). With ``--traces`` (a ``--record`` directory of the full model), DAGP's mean goal error at
+steps 0, 25, 50, 100 and 200.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from skena_bench.dataset.splits import VAL_SPLITS
+
+STEPS = (0, 25, 50, 100, 200)
+
+
+def load_results(directory: Path) -> dict[tuple[str, str, bool], dict[str, Any]]:
+    """(agent name, split, sketch_shuffle) -> results, for every results file in ``directory``."""
+    found = {}
+    for path in sorted(directory.glob("*.json")):
+        data = json.loads(path.read_text())
+        if "aggregates" not in data:
+            continue
+        key = (data["agent"]["name"], data["split"], bool(data["run"].get("sketch_shuffle", False)))
+        found[key] = data
+    return found
+
+
+def interval(aggregate: dict[str, float]) -> tuple[float, float]:
+    """The 95 % confidence interval (the aggregates are percentages, DTG metres)."""
+    return aggregate["mean"] - aggregate["ci95"], aggregate["mean"] + aggregate["ci95"]
+
+
+def row(name: str, data: dict[str, Any]) -> str:
+    a = data["aggregates"]
+    steps = sum(e["steps"] for e in data["episodes"])
+    wall = sum(e["wall_time"] for e in data["episodes"])
+    ms = 1000 * wall / max(steps, 1)
+    return (
+        f"| {name} | {a['success']['mean']:.1f} ± {a['success']['ci95']:.1f} "
+        f"| {a['spl']['mean']:.1f} ± {a['spl']['ci95']:.1f} | {a['soft_spl']['mean']:.1f} "
+        f"| {a['dtg']['mean']:.2f} | {a['steps']['mean']:.0f} | {ms:.1f} | {a['episodes']} |"
+    )
+
+
+def tables(results: dict[tuple[str, str, bool], dict[str, Any]], agents: list[str]) -> str:
+    lines = []
+    for split in VAL_SPLITS:
+        lines += [f"**{split}**", "", "| agent | SR % | SPL % | SoftSPL % | DTG m | steps | ms/step | episodes |",
+                  "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+        for agent in agents:
+            for shuffled in (False, True):
+                data = results.get((agent, split, shuffled))
+                if data is not None:
+                    lines.append(row(agent + (" (sketch-shuffle)" if shuffled else ""), data))
+        lines.append("")
+        base = results.get((agents[0], split, False))
+        for agent in agents[1:]:
+            data = results.get((agent, split, False))
+            if base is None or data is None:
+                continue
+            verdicts = []
+            for key in ("success", "spl"):
+                above = interval(data["aggregates"][key])[0] > interval(base["aggregates"][key])[1]
+                verdicts.append(f"{key} {'clear above' if above else 'NOT clear above'} {agents[0]}")
+            control = results.get((agent, split, True))
+            if control is not None:
+                above = interval(data["aggregates"]["success"])[0] > interval(control["aggregates"]["success"])[1]
+                verdicts.append(f"SR {'clear above' if above else 'NOT clear above'} its sketch-shuffle control")
+            lines += [f"{agent}: " + "; ".join(verdicts) + " (95 % intervals)", ""]
+    return "\n".join(lines)
+
+
+def goal_error_table(directory: Path) -> str:
+    from skena_bench.eval.record import goal_error_by_step
+
+    rows = goal_error_by_step(directory, STEPS)
+    out = ["| step | episodes still running | mean goal error (m) |", "|---|---|---|"]
+    for r in rows:
+        error = "-" if r["mean_error"] is None else f"{r['mean_error']:.2f}"
+        out.append(f"| {r['step']} | {r['episodes']} | {error} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("results", type=Path, help="directory of results files")
+    parser.add_argument("--agents", nargs="+", default=["random", "skenavigator"], help="agent names; the first "
+                        "is the baseline the others are compared with")  # fmt: skip
+    parser.add_argument("--traces", type=Path, help="a --record directory with DAGP traces")
+    args = parser.parse_args(argv)
+    print(tables(load_results(args.results), args.agents))
+    if args.traces:
+        print(goal_error_table(args.traces))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
