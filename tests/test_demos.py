@@ -194,3 +194,77 @@ def test_the_reading_side_imports_neither_torch_nor_the_simulator():
             "print([m for m in ('torch', 'pybullet') if m in sys.modules])")  # fmt: skip
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+# -- the RGB camera (--rgb) ------------------------------------------------------
+
+RGB_SETTINGS = ["--episodes", "2", "--shard-episodes", "1", "--resolution", "32", "--sketch-size", "64"]
+
+
+@pytest.fixture(scope="module")
+def collected_rgb(tmp_path_factory) -> Path:
+    """2 train episodes in 2 shards with the RGB camera (tiny renderer), collected through the command line."""
+    out = tmp_path_factory.mktemp("demos") / "rgb"
+    assert main(["demos", "collect", *RGB_SETTINGS, "--renderer", "tiny", "--rgb", "--out", str(out), "--quiet"]) == 0
+    return out
+
+
+def test_rgb_needs_a_renderer_that_draws_it(tmp_path, capsys):
+    out = tmp_path / "fast-rgb"
+    assert main(["demos", "collect", *RGB_SETTINGS, "--renderer", "fast", "--rgb", "--out", str(out), "--quiet"]) == 2
+    assert "--renderer fast renders depth only; with --rgb use --renderer tiny or egl" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_each_first_rgb_step_is_what_the_env_shows_at_reset(collected_rgb):
+    from skena_bench.env import SkeNaEnv
+
+    demos = DemoDataset(collected_rgb)
+    records = demos.episodes()
+    firsts = np.cumsum([0] + [r["steps"] for r in records])[:-1]
+    env = SkeNaEnv(split="train", renderer="tiny", rgb=True, resolution=32, sketch_size=64)
+    try:
+        for record, first in zip(records, firsts):
+            obs, _ = env.reset(seed=record["index"], options={"episode_index": record["index"]})  # seed 0 + index
+            step = demos.numpy_batch([first])
+            assert step["step"][0] == 0 and step["episode_index"][0] == record["index"]
+            assert np.array_equal(step["rgb"][0], obs["rgb"].transpose(2, 0, 1))
+            assert np.abs(step["depth"][0, 0] - obs["depth"][..., 0]).max() <= 0.0005
+    finally:
+        env.close()
+
+
+def test_the_loader_returns_rgb_only_from_an_rgb_collection(collected_rgb, collected):
+    demos = DemoDataset(collected_rgb, verify=True)
+    index = json.loads((collected_rgb / "index.json").read_text())
+    assert demos.has_rgb and index["settings"]["rgb"] is True and index["task"]["rgb"] is True
+    assert "rgb" in index["arrays"] and all((collected_rgb / s["name"] / "rgb.npy").is_file() for s in index["shards"])
+    n = len(demos)
+    b = demos.numpy_batch([n - 1, 0, 1])
+    assert b["rgb"].shape == (3, 3, 32, 32) and b["rgb"].dtype == np.uint8 and b["rgb"].max() > 0
+    assert b["depth"].shape == (3, 1, 32, 32)
+    assert isinstance(demos._shard(0)["rgb"], np.memmap)
+    # a collection without --rgb: no rgb anywhere, as before the option existed
+    plain = DemoDataset(collected)
+    plain_index = json.loads((collected / "index.json").read_text())
+    assert not plain.has_rgb and "rgb" not in plain.numpy_batch([0]) and "rgb" not in plain_index["settings"]
+    assert "rgb" not in plain_index["arrays"] and not list(collected.glob("shard-*/rgb.npy"))
+    torch = pytest.importorskip("torch")
+    tb = demos.batch([0, 1])
+    assert tb["rgb"].shape == (2, 3, 32, 32) and tb["rgb"].dtype == torch.uint8
+
+
+def test_rgb_is_checksummed_and_part_of_the_settings(collected_rgb, collected, tmp_path):
+    out = tmp_path / "corrupt-rgb"
+    shutil.copytree(collected_rgb, out)
+    rgb = out / "shard-00001" / "rgb.npy"
+    data = bytearray(rgb.read_bytes())
+    data[-5] ^= 0x01
+    rgb.write_bytes(bytes(data))
+    with pytest.raises(DemoDataError, match=r"shard-00001/rgb\.npy does not match its sha256"):
+        DemoDataset(out).verify()
+    # a depth-only collection (its settings without rgb) cannot be resumed with --rgb
+    plain = tmp_path / "plain"
+    shutil.copytree(collected, plain)
+    with pytest.raises(RunError, match="rgb: False then, True now"):
+        collect_demos(config(plain, renderer="tiny", rgb=True, resume=True), progress=False)

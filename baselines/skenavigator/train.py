@@ -227,6 +227,7 @@ class DemoEpisodes:
             expert=b["expert_action"],
             goal=b["goal"],
             sketch={k: b[k][0] for k in ("sketch", "sketch_start", "sketch_goal", "sketch_heading")},
+            rgb=b.get("rgb"),
         )
 
 
@@ -554,6 +555,9 @@ def train(args: Args) -> Path:
     demos = DemoEpisodes(args.demos) if args.demos else None
     if demos is not None:
         got = demos.data.settings
+        if config.use_rgb and not demos.data.has_rgb:
+            raise UserError(f"{args.demos} holds no RGB; the rgbd variant needs `skena-bench demos collect --rgb "
+                            "--renderer tiny`")  # fmt: skip
         if (got["resolution"], got["sketch_size"]) != (config.resolution, config.sketch_size):
             raise UserError(
                 f"{args.demos} holds {got['resolution']} px depth and {got['sketch_size']} px sketches; the model "

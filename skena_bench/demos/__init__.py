@@ -8,7 +8,10 @@ A collection is a directory::
 
 ``skena_bench.demos.store.ARRAYS`` lists every array and what it holds: per step the depth
 (uint16 millimetres), the odometry pose, the action taken and the expert's action, the goal in
-the start frame and the geodesic distance to it; per episode the sketch and its markers.
+the start frame and the geodesic distance to it; per episode the sketch and its markers. A
+collection made with ``--rgb`` (a renderer that draws RGB: tiny or egl) also holds the RGB camera
+per step (``rgb``, uint8 channels first); one made without it is byte-identical to one made before
+the option existed.
 
 Plain ``.npy`` files, because ``np.load(mmap_mode="r")`` maps them without reading or copying
 (an ``.npz`` member is always read whole), so a loader touches only the rows it samples. Depth is

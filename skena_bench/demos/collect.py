@@ -7,6 +7,7 @@ process is the only writer of the index, updated atomically after every finished
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import multiprocessing as mp
@@ -29,15 +30,16 @@ from skena_bench.core import sha256_file
 from skena_bench.dataset.store import Dataset
 from skena_bench.demos.config import DemoConfig
 from skena_bench.demos.store import (
-    ARRAYS,
     DEPTH_SCALE,
     FORMAT,
     FORMAT_VERSION,
     INDEX,
     META,
     check_shard,
+    has_rgb,
     meta_bytes,
     read_index,
+    shard_arrays,
     shard_name,
 )
 from skena_bench.env import SkeNaEnv
@@ -54,7 +56,8 @@ def play_expert_episode(env: SkeNaEnv, index: int, seed: int) -> tuple[dict[str,
 
     The expert sees the true pose and plans in the PyBullet world's own free space, as the oracle
     baseline does. Each step stores the observation the action was taken in and the env's labels of
-    that state; the episode ends with the expert's STOP (or the step limit). A train episode whose
+    that state (and, from an env built with ``rgb=True``, its RGB image channels first as ``rgb``);
+    the episode ends with the expert's STOP (or the step limit). A train episode whose
     sketch fails the checks is replaced by the env with another one (``replaced`` in the record).
     """
     replacements = env.train_sketch_replacements
@@ -65,11 +68,13 @@ def play_expert_episode(env: SkeNaEnv, index: int, seed: int) -> tuple[dict[str,
     grid = env.scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
     expert = ShortestPathExpert(grid, task, can_move=lambda x0, y0, x1, y1: not world.path_collides(x0, y0, x1, y1))
     goal = np.asarray(info["goal"], dtype=np.float32)
-    depth, pose, actions, distance = [], [], [], []
+    depth, rgb, pose, actions, distance = [], [], [], [], []
     while True:
         x, y = env.position
         action = expert.act(env.geodesic, x, y, env.yaw)
         depth.append(obs["depth"][..., 0])
+        if env.task.rgb:
+            rgb.append(obs["rgb"].transpose(2, 0, 1))
         pose.append(obs["pose"])
         actions.append(action)
         distance.append(info["distance_to_goal"])
@@ -87,6 +92,8 @@ def play_expert_episode(env: SkeNaEnv, index: int, seed: int) -> tuple[dict[str,
         "distance": np.asarray(distance, dtype=np.float32),
         "step": np.arange(n, dtype=np.int16),
     }
+    if env.task.rgb:
+        steps["rgb"] = np.stack(rgb).astype(np.uint8)
     result = env.measure.result()
     record = {
         "index": index,
@@ -147,12 +154,14 @@ def _close_env() -> None:
 
 def _env_for(config: DemoConfig) -> SkeNaEnv:
     """This process's env for ``config``, built once and kept for the next shards."""
-    key = (config.split, config.renderer, config.resolution, config.sketch_size, config.sketch_style, config.data)
+    key = (config.split, config.renderer, config.rgb, config.resolution, config.sketch_size, config.sketch_style,
+           config.data)  # fmt: skip
     if _PROCESS["env_key"] != key:
         _close_env()
         _PROCESS["env"] = SkeNaEnv(
             split=config.split,
             renderer=config.renderer,
+            rgb=config.rgb,
             resolution=config.resolution,
             sketch_size=config.sketch_size,
             sketch_style=config.sketch_style,
@@ -189,10 +198,13 @@ def collect_shard(job: ShardJob) -> dict[str, Any]:
 
 
 def _shard_arrays(job: ShardJob, episodes: list[tuple[dict[str, np.ndarray], dict[str, Any]]]):
-    """Every array of ``ARRAYS``, the episodes' rows one after another (empty arrays of the right shape if none)."""
+    """Every array of the shard (``shard_arrays``), the episodes' rows one after another (empty arrays of the right
+    shape if none)."""
     r, s = job.config.resolution, job.config.sketch_size
+    keys = shard_arrays(job.settings)
     shapes = {
         "depth": ((r, r), np.uint16),
+        "rgb": ((3, r, r), np.uint8),
         "pose": ((3,), np.float32),
         "action": ((), np.uint8),
         "expert_action": ((), np.uint8),
@@ -207,13 +219,15 @@ def _shard_arrays(job: ShardJob, episodes: list[tuple[dict[str, np.ndarray], dic
     per_episode = ("sketch", "sketch_start", "sketch_goal", "sketch_heading")
     arrays = {}
     for key, (shape, dtype) in shapes.items():
+        if key not in keys:
+            continue
         parts = [e[key][None] if key in per_episode else e[key] for e, _ in episodes]
         arrays[key] = np.concatenate(parts).astype(dtype) if parts else np.zeros((0, *shape), dtype)
     lengths = np.array([record["steps"] for _, record in episodes], dtype=np.int64)
     arrays["episode"] = np.repeat(np.arange(len(episodes), dtype=np.int32), lengths)
     arrays["episode_index"] = np.array([record["index"] for _, record in episodes], dtype=np.int64)
     arrays["offsets"] = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
-    return {key: arrays[key] for key in ARRAYS}
+    return {key: arrays[key] for key in keys}
 
 
 def _fsync_dir(path: Path) -> None:
@@ -297,10 +311,13 @@ def plan(settings: dict[str, Any]) -> list[tuple[int, int, int]]:
 
 
 def _settings_mismatch(found: dict[str, Any], expected: dict[str, Any]) -> str:
+    def value(settings: dict[str, Any], key: str) -> Any:
+        return has_rgb(settings) if key == "rgb" else settings.get(key)  # settings without rgb: no RGB
+
     return "; ".join(
-        f"{key}: {found.get(key)!r} then, {expected.get(key)!r} now"
+        f"{key}: {value(found, key)!r} then, {value(expected, key)!r} now"
         for key in sorted(set(found) | set(expected))
-        if found.get(key) != expected.get(key)
+        if value(found, key) != value(expected, key)
     )
 
 
@@ -311,8 +328,8 @@ def _new_index(settings: dict[str, Any], dataset: Dataset, config: DemoConfig) -
         "skena_bench_version": skena_bench.__version__,
         "settings": settings,
         "dataset": {"version": dataset.version, "hash": dataset.hash},
-        "task": TaskConfig().with_resolution(config.resolution).to_dict(),
-        "arrays": ARRAYS,
+        "task": dataclasses.replace(TaskConfig().with_resolution(config.resolution), rgb=config.rgb).to_dict(),
+        "arrays": shard_arrays(settings),
         "shards": [],
         "totals": {},
         "complete": False,

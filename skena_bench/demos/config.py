@@ -8,7 +8,7 @@ from typing import Any
 from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.splits import check_split
 from skena_bench.errors import InvalidArgument
-from skena_bench.sim.renderer import renderer_class
+from skena_bench.sim.renderer import RENDERERS, renderer_class
 
 SKETCH_STYLES = ("low", "high", "random")
 
@@ -33,6 +33,8 @@ class DemoConfig:
     """Depth camera resolution (square)."""
     renderer: str = "fast"
     """Depth renderer: fast (column ray caster), tiny (PyBullet CPU, the reference), egl (PyBullet GPU)."""
+    rgb: bool = False
+    """Also store the RGB camera; needs a renderer that draws RGB, i.e. tiny or egl, not fast."""
     sketch_size: int = 256
     """Side of the stored sketch image, pixels."""
     sketch_style: str = "random"
@@ -48,6 +50,11 @@ class DemoConfig:
         """InvalidArgument for a setting no collection could use, before anything is read or written."""
         check_split(self.split)
         renderer_class(self.renderer)
+        if self.rgb and not renderer_class(self.renderer).supports_rgb:
+            with_rgb = " or ".join(name for name in RENDERERS if renderer_class(name).supports_rgb)
+            raise InvalidArgument(
+                f"--renderer {self.renderer} renders depth only; with --rgb use --renderer {with_rgb}"
+            )
         for name in ("shard_episodes", "workers", "resolution", "sketch_size"):
             if getattr(self, name) < 1:
                 raise InvalidArgument(f"--{name.replace('_', '-')} {getattr(self, name)}; give a positive number")
@@ -59,8 +66,12 @@ class DemoConfig:
             raise InvalidArgument("--resume and --overwrite exclude each other; pick one")
 
     def settings(self, episodes: int, dataset_hash: str) -> dict[str, Any]:
-        """What the shards depend on (``episodes`` resolved): a resumed collection must share it."""
-        return {
+        """What the shards depend on (``episodes`` resolved): a resumed collection must share it.
+
+        ``rgb`` is there only when True, so a depth-only collection is byte-identical to one made before
+        the option existed: a collection whose settings lack the key has no RGB.
+        """
+        settings = {
             "split": self.split,
             "episodes": episodes,
             "shard_episodes": self.shard_episodes,
@@ -73,3 +84,6 @@ class DemoConfig:
             "task_version": TASK_VERSION,
             "dataset_hash": dataset_hash,
         }
+        if self.rgb:
+            settings["rgb"] = True
+        return settings

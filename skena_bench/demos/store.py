@@ -26,6 +26,7 @@ DEPTH_SCALE = 1000.0
 
 ARRAYS = {
     "depth": "(N, H, W) uint16: depth in millimetres (metres = value / 1000)",
+    "rgb": "(N, 3, H, W) uint8: the RGB camera, channels first (only in collections made with --rgb)",
     "pose": "(N, 3) float32: the odometry observation (x forward, y left, yaw) in the start frame",
     "action": "(N,) uint8: the action taken (0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT)",
     "expert_action": "(N,) uint8: the shortest-path expert's action in the same state",
@@ -40,8 +41,11 @@ ARRAYS = {
     "episode_index": "(E,) int64: the split index the episode was played for (its seed; see meta.json)",
     "offsets": "(E + 1,) int64: first transition of each episode, then N",
 }
-"""Every array of a shard and what it holds (N transitions, E episodes; episodes in index order)."""
-MAPPED = ("depth", "sketch")
+"""Every array of a shard and what it holds (N transitions, E episodes; episodes in index order).
+
+``rgb`` is there only in a collection whose settings say ``"rgb": true``; ``shard_arrays`` gives a
+collection's own list."""
+MAPPED = ("depth", "rgb", "sketch")
 """The large arrays the loader memory-maps; it reads the small ones whole."""
 RECOLLECT = "delete {0} and rerun the collection with --resume to collect it again"
 
@@ -53,6 +57,16 @@ class DemoDataError(UserError, ValueError):
 def shard_name(number: int) -> str:
     """The folder name of shard ``number``."""
     return f"shard-{number:05d}"
+
+
+def has_rgb(settings: dict[str, Any]) -> bool:
+    """Whether a collection with ``settings`` stores the RGB camera (settings without ``rgb``: it does not)."""
+    return bool(settings.get("rgb", False))
+
+
+def shard_arrays(settings: dict[str, Any]) -> dict[str, str]:
+    """The entries of ``ARRAYS`` that each shard of a collection with ``settings`` holds, in ``ARRAYS`` order."""
+    return {key: doc for key, doc in ARRAYS.items() if key != "rgb" or has_rgb(settings)}
 
 
 def meta_bytes(meta: dict[str, Any]) -> bytes:
@@ -112,12 +126,14 @@ class DemoDataset:
     Batches hold ``depth`` (B, 1, H, W) float32 metres, ``pose`` (B, 3), ``action`` and
     ``expert_action`` (B,) int64, ``goal`` (B, 2), ``distance`` (B,), the episode's ``sketch``
     (B, 3, S, S) uint8 with ``sketch_start``, ``sketch_goal`` (B, 2) and ``sketch_heading`` (B, 1),
-    and ``episode_index`` and ``step`` (B,) int64 (to encode each sketch once per episode). Sketches
-    are stored once per episode and fetched per sample. ``numpy_batch`` needs no torch.
+    and ``episode_index`` and ``step`` (B,) int64 (to encode each sketch once per episode); a
+    collection made with ``--rgb`` (``has_rgb``) adds ``rgb`` (B, 3, H, W) uint8, the RGB camera
+    channels first, and one made without it has no ``rgb`` key. Sketches are stored once per
+    episode and fetched per sample. ``numpy_batch`` needs no torch.
     """
 
     OPEN_SHARDS = 32
-    """Shards kept open at a time (each holds two memory maps, and so two file descriptors)."""
+    """Shards kept open at a time (each holds two memory maps, three with RGB, and as many file descriptors)."""
 
     def __init__(self, root: str | Path, verify: bool = False):
         """Over the finished shards of the collection in ``root``; ``verify`` first checks every sha256."""
@@ -138,6 +154,11 @@ class DemoDataset:
     def settings(self) -> dict[str, Any]:
         """The collection settings (split, episodes, resolution, renderer, seed, dataset hash ...)."""
         return self.index["settings"]
+
+    @property
+    def has_rgb(self) -> bool:
+        """Whether the collection stores the RGB camera (collected with ``--rgb``): batches then hold ``rgb``."""
+        return has_rgb(self.settings)
 
     @property
     def complete(self) -> bool:
@@ -167,7 +188,7 @@ class DemoDataset:
             return self._open[number]
         folder = self.root / self.shards[number]["name"]
         arrays = {}
-        for key in ARRAYS:
+        for key in shard_arrays(self.settings):
             path = folder / f"{key}.npy"
             try:
                 arrays[key] = np.load(path, mmap_mode="r" if key in MAPPED else None, allow_pickle=False)
@@ -177,9 +198,10 @@ class DemoDataset:
                 raise DemoDataError(f"{path} cannot be read ({exc}); check the collection with "
                                     f"`skena-bench demos verify {self.root}`") from None  # fmt: skip
         expected = self.shards[number]["transitions"]
-        if len(arrays["depth"]) != expected:
-            raise DemoDataError(f"{folder / 'depth.npy'} holds {len(arrays['depth'])} transitions, the index "
-                                f"{expected}; {RECOLLECT.format(folder)}")  # fmt: skip
+        for key in ("depth", "rgb") if self.has_rgb else ("depth",):
+            if len(arrays[key]) != expected:
+                raise DemoDataError(f"{folder / f'{key}.npy'} holds {len(arrays[key])} transitions, the index "
+                                    f"{expected}; {RECOLLECT.format(folder)}")  # fmt: skip
         self._open[number] = arrays
         while len(self._open) > self.OPEN_SHARDS:
             self._open.popitem(last=False)
@@ -205,6 +227,8 @@ class DemoDataset:
             "episode_index": np.empty(b, np.int64),
             "step": np.empty(b, np.int64),
         }
+        if self.has_rgb:
+            out["rgb"] = np.empty((b, 3, r, r), np.uint8)
         shard_of = np.searchsorted(self._starts, idx, side="right") - 1
         for number in np.unique(shard_of):
             where = np.nonzero(shard_of == number)[0]
@@ -213,6 +237,8 @@ class DemoDataset:
             where, rows = where[order], rows[order]
             a = self._shard(int(number))
             out["depth"][where, 0] = a["depth"][rows] / np.float32(DEPTH_SCALE)
+            if "rgb" in out:
+                out["rgb"][where] = a["rgb"][rows]
             for key in ("pose", "action", "expert_action", "goal", "distance", "step"):
                 out[key][where] = a[key][rows]
             episodes = a["episode"][rows]
