@@ -7,9 +7,10 @@ import pytest
 
 from skena_bench.config import TaskConfig
 from skena_bench.nav import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
+from skena_bench.scenes.types import Box, Scene
 from skena_bench.sim import World
 from skena_bench.sim.renderer import RENDERER_NAMES, Frame, Renderer, make_renderer, renderer_class
-from skena_bench.sim.world import clearance
+from skena_bench.sim.world import MAX_COMPOUND_SHAPES, clearance
 from tests.conftest import centre_depth, env_at
 
 
@@ -127,4 +128,16 @@ def test_egl_refuses_a_world_built_without_its_plugin(empty_room):
     world = World(empty_room)
     with pytest.raises(RuntimeError, match="prepare=EGLCamera.prepare_client"):
         EGLCamera(world, TaskConfig().camera)
+    world.close()
+
+
+def test_every_box_of_a_scene_with_more_boxes_than_a_pybullet_compound_holds_collides():
+    """PyBullet drops the children of a compound shape beyond its 16th without a word: a scene of 40 walls
+    (a real apartment has 30 walls and 17 pieces of furniture) must collide with every one of them."""
+    walls = tuple(Box(float(i), 0.0, 0.0, i + 0.1, 1.0, 2.0) for i in range(40))
+    world = World(Scene(name="many", walls=walls), TaskConfig())
+    assert len(walls) > MAX_COMPOUND_SHAPES
+    missed = [i for i, b in enumerate(walls) if not world.collides(b.x0 + 0.05, 0.5)]
+    assert missed == []
+    assert world.path_collides(35.5, 0.5, 36.5, 0.5)  # a move through the 37th wall is blocked
     world.close()

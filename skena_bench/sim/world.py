@@ -18,6 +18,8 @@ from skena_bench.config import TaskConfig
 from skena_bench.scenes.types import Box, Scene
 from skena_bench.sim._bullet import connect_direct, pybullet
 
+MAX_COMPOUND_SHAPES = 16
+"""Children PyBullet keeps in one compound collision shape (its MAX_COMPOUND_COLLISION_SHAPES); more are dropped."""
 _CONTACT_TOLERANCE = 1e-4
 """Penetrations shallower than this (metres) are numerical noise, not collisions."""
 _FLOOR_THICKNESS = 0.02
@@ -60,16 +62,19 @@ class World:
 
     # -- building ------------------------------------------------------
     def _build_colliders(self) -> int:
-        """One compound body holding every wall, obstacle and mesh as collision shapes."""
+        """Static bodies holding every wall, obstacle and mesh as collision shapes (boxes in compounds of 16)."""
         c = self.client
         boxes = (*self.scene.walls, *self.scene.obstacles)
         shape_ids = []
-        if boxes:
+        # PyBullet keeps at most MAX_COMPOUND_SHAPES children of a compound shape and silently drops the rest
+        # (they neither collide nor show up in getClosestPoints), so the boxes go in compounds of that many.
+        for start in range(0, len(boxes), MAX_COMPOUND_SHAPES):
+            chunk = boxes[start : start + MAX_COMPOUND_SHAPES]
             shape_ids.append(
                 c.createCollisionShapeArray(
-                    shapeTypes=[pybullet.GEOM_BOX] * len(boxes),
-                    halfExtents=[b.half_extents for b in boxes],
-                    collisionFramePositions=[b.center for b in boxes],
+                    shapeTypes=[pybullet.GEOM_BOX] * len(chunk),
+                    halfExtents=[b.half_extents for b in chunk],
+                    collisionFramePositions=[b.center for b in chunk],
                 )
             )
         for mesh in self.scene.meshes:
