@@ -1,9 +1,13 @@
 """The SkeNavigator agents: a trained checkpoint playing through the runner's agent protocol.
 
 Per step the agent adds the depth frame to its exploration map (from its odometry; no ground truth), feeds the
-GRU, and samples its action from the policy with a generator seeded by the runner's per-episode seed (so a run
-is reproducible). The sketch (and, with DAGP, its RMD tokens) is encoded once, at the episode's first step.
-``trace()`` gives DAGP's goal prediction at every step, in the start frame, for the runner's ``--record``.
+GRU, and picks its action with a generator seeded by the runner's per-episode seed (so a run is reproducible):
+with the checkpoint's ``stop_threshold`` (chosen on train episodes, see the model card) it STOPs when the
+policy's STOP probability reaches the threshold and otherwise samples among the three moves; without one it
+samples from the whole policy. Imitation leaves STOP, one label per episode, a small probability everywhere,
+which plain sampling turns into early stops. The sketch (and, with DAGP, its RMD tokens) is encoded once, at the
+episode's first step. ``trace()`` gives DAGP's goal prediction at every step, in the start frame, for the
+runner's ``--record``.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ class SkeNavigatorAgent:
     version = "1"
     privileged = False
     variant = "full"
+    greedy = False
+    stop_threshold: float | None = None
+    """Take the most likely action instead of sampling (sampling, seeded per episode, is what the results use)."""
 
     def __init__(self, checkpoint: str | None = None):
         import torch
@@ -58,6 +65,8 @@ class SkeNavigatorAgent:
         self.sketch_size = config.sketch_size
         self.rgb = config.use_rgb
         self._torch = torch
+        if "stop_threshold" in saved.get("meta", {}):  # the decision rule chosen on train episodes (model card)
+            self.stop_threshold = saved["meta"]["stop_threshold"]
         self.net = SkeNavigatorNet(config)
         self.net.load_state_dict({k: v.float() for k, v in saved["model"].items()})
         self.net.eval()
@@ -100,7 +109,15 @@ class SkeNavigatorAgent:
             inputs, goal = self.net.step_inputs(obs, self._code, torch.tensor([self._prev]))
             logits, _, self._state = self.net.recurrent(inputs[None], self._state, torch.tensor([[float(first)]]))
             probs = torch.softmax(logits[0, 0], dim=0)
-            action = int(torch.multinomial(probs, 1, generator=self._generator))
+            if self.greedy:
+                action = int(probs.argmax())
+            elif self.stop_threshold is not None:
+                if float(probs[0]) >= self.stop_threshold:
+                    action = 0
+                else:
+                    action = 1 + int(torch.multinomial(probs[1:], 1, generator=self._generator))
+            else:
+                action = int(torch.multinomial(probs, 1, generator=self._generator))
         if goal is not None:
             self._goals.append([float(goal[0, 0]), float(goal[0, 1])])
         self._prev = action

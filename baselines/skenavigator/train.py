@@ -84,6 +84,8 @@ class Args:
     """BC updates on the demonstrations (one batch of whole episodes each)."""
     bc_episodes: int = 16
     """Episodes per BC (and DAgger) batch."""
+    stop_weight: float = 1.0
+    """Weight of the STOP label in the imitation cross-entropy (STOP is one label per episode)."""
     bc_lr: float = 3e-4
     """Learning rate of BC and DAgger (AdamW), cosine-decayed to a tenth over each phase."""
     dagger_rounds: int = 0
@@ -242,7 +244,7 @@ def episode_maps(ep: ImitationEpisode, config: MapConfig) -> np.ndarray:
     return out
 
 
-def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float):
+def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float, stop_weight: float = 1.0):
     """Cross-entropy against the expert's labels plus the goal loss, over whole episodes through the GRU."""
     config = net.config
     lengths = [len(e.depth_mm) for e in episodes]
@@ -269,7 +271,8 @@ def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_
     starts[0] = 1.0
     logits, _, _ = net.recurrent(padded, net.initial_state(batch), starts)
     labels = torch.from_numpy(np.concatenate([e.expert for e in episodes])).long()
-    ce = F.cross_entropy(logits[t_index, which], labels)
+    weight = torch.tensor([stop_weight, 1.0, 1.0, 1.0]) if stop_weight != 1.0 else None
+    ce = F.cross_entropy(logits[t_index, which], labels, weight=weight)
     accuracy = (logits[t_index, which].argmax(1) == labels).float().mean()
     loss = ce
     g_loss = torch.zeros(())
@@ -426,23 +429,27 @@ def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
     ppo = [r for r in rows if r["phase"] == "ppo"]
     if imitation:
         x = [int(r["update"]) for r in imitation]
-        axes[0].plot(x, [float(r["accuracy"]) for r in imitation], lw=0.8, label="action accuracy")
+        axes[0].plot(x, [float(r["accuracy"]) for r in imitation], lw=0.8, label="action accuracy (batch)")
         axes[0].set_xlabel("update (BC, then DAgger)")
         axes[0].set_title("imitation: agreement with the expert")
-        axes[1].plot(x, [float(r["goal_loss"]) for r in imitation], lw=0.8, color="C1")
-        axes[1].set_yscale("log")
+        goal = [float(r["goal_loss"]) for r in imitation]
+        if any(g > 0 for g in goal):
+            axes[1].plot(x, goal, lw=0.8, color="C1")
+            axes[1].set_yscale("log")
+            axes[1].set_title("DAGP goal loss ((m / 10)^2)")
+        else:
+            axes[1].set_title("DAGP goal loss: no DAGP in this variant")
         axes[1].set_xlabel("update")
-        axes[1].set_title("DAGP goal loss")
         dagger = [r for r in imitation if r["phase"] == "dagger" and r.get("episodes") not in ("", None)]
         if dagger:
             axes[0].plot([int(r["update"]) for r in dagger], [float(r["success"]) for r in dagger], "o-",
-                         color="C3", label="DAgger episodes: success")  # fmt: skip
+                         color="C3", label="DAgger episodes (expert mixed in): success")  # fmt: skip
         axes[0].legend(fontsize=8)
     if ppo:
         x = [int(r["env_steps"]) for r in ppo]
-        axes[2].plot(x, [float(r["success"] or 0) for r in ppo], label="success (train episodes ended)")
+        axes[2].plot(x, [float(r["success"] or 0) for r in ppo], label="success (last 100 train episodes)")
         axes[2].plot(x, [float(r["spl"] or 0) for r in ppo], label="SPL")
-        axes[2].set_xlabel("PPO env steps")
+        axes[2].set_xlabel("env steps (DAgger, then PPO)")
         axes[2].set_title("PPO on the train split")
         axes[2].legend(fontsize=8)
     else:
@@ -477,12 +484,10 @@ def train(args: Args) -> Path:
     rows: list[dict[str, Any]] = []
     if args.resume:
         saved = torch.load(ckpt_path, weights_only=False)
-        if saved["args"] != dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0)):
-            changed = [
-                k
-                for k, v in saved["args"].items()
-                if getattr(args, k) != v and k not in ("resume", "halt_after_updates")
-            ]
+        current = dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0))
+        defaults = {f.name: f.default for f in dataclasses.fields(Args)}
+        changed = [k for k in current if saved["args"].get(k, defaults[k]) != current[k]]  # new options: default
+        if changed:
             raise UserError(f"--resume with other settings than the run in {out} ({', '.join(changed)}); "
                             "give the same arguments")  # fmt: skip
         net.load_state_dict(saved["model"])
@@ -530,7 +535,7 @@ def train(args: Args) -> Path:
             sched.load_state_dict(optimizer_state["sched"])
         while state["phase_update"] < total:
             batch = source(rng)
-            loss, stats = imitation_loss(net, batch, args.goal_coef)
+            loss, stats = imitation_loss(net, batch, args.goal_coef, args.stop_weight)
             opt.zero_grad()
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm * 10)
