@@ -13,6 +13,7 @@ steps 0, 25, 50, 100 and 200.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from pathlib import Path
 from typing import Any
@@ -90,14 +91,92 @@ def goal_error_table(directory: Path) -> str:
     return "\n".join(out)
 
 
+def command_of(args: dict[str, Any]) -> str:
+    """The training command that reproduces a run, from its saved arguments (defaults left out)."""
+    from skena_baselines.skenavigator.train import Args
+
+    defaults = {f.name: f.default for f in dataclasses.fields(Args)}
+    parts = ["python -m skena_baselines.skenavigator.train"]
+    for key, value in args.items():
+        if key in ("resume", "halt_after_updates") or (key in defaults and defaults[key] == value):
+            continue
+        flag = "--" + key.replace("_", "-")
+        parts.append(flag if value is True else f"{flag} {value}")
+    return " \\\n    ".join(parts)
+
+
+def model_card(agent: str, results: dict, weights: Path, notes: str) -> str:
+    """The model card of a shipped checkpoint: how it was made, and what it scored (from the results files)."""
+    import torch
+
+    saved = torch.load(weights / f"{agent}.pt", map_location="cpu", weights_only=True)
+    meta = saved["meta"]
+    train_args = meta["args"]
+    lines = [
+        f"# Model card: `{agent}` ({meta['variant']} variant)",
+        "",
+        f"File: `{agent}.pt` ({(weights / f'{agent}.pt').stat().st_size / 1e6:.1f} MB, float16 weights, computed in "
+        f"float32; sha256 `{sha256(weights / f'{agent}.pt')}`). Architecture: `ModelConfig` "
+        f"`{json.dumps(saved['config'], sort_keys=True)}`.",
+        "",
+        "## How it was trained",
+        "",
+        "```bash",
+        "skena-bench demos collect --out DEMOS --episodes 4000 --workers 2 --sketch-size 128 --seed 0",
+        command_of(train_args).replace(str(train_args.get("demos")), "DEMOS").replace(str(train_args["out"]), "RUN"),
+        f"python -m skena_baselines.skenavigator.export RUN --agent {agent} --stop-threshold "
+        f"{meta.get('stop_threshold')}",
+        "```",
+        "",
+        f"- seed {meta['seed']}; {meta['updates']} updates; {meta['samples']:,} imitation samples seen "
+        f"(demonstrations and DAgger, with repeats); {meta['env_steps']:,} env steps (DAgger and PPO); wall time "
+        f"{meta['wall_s'] / 60:.0f} min (with other training and evaluation jobs sharing the two cores).",
+        f"- `stop_threshold` {meta.get('stop_threshold')} (see the README: chosen on 30 train episodes).",
+        f"- Machine: {notes}",
+        "- Train split only; no val episode was used for training or for choosing anything.",
+        "- Deviation from the paper: the behaviour-cloning and DAgger warm start before PPO (SPEC section 7).",
+        "",
+        f"![training curve]({agent}_curve.png)",
+        "",
+        "## Evaluation (all 400 episodes of each val split, `bash leaderboard/run_skenavigator.sh`)",
+        "",
+    ]
+    for split in VAL_SPLITS:
+        for shuffled in (False, True):
+            data = results.get((agent, split, shuffled))
+            if data is not None and not lines[-1].startswith("|"):
+                lines += ["| split | SR % | SPL % | SoftSPL % | DTG m | steps | ms/step | episodes |",
+                          "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+            if data is not None:
+                lines.append(row(split + (" (sketch-shuffle)" if shuffled else ""), data))
+    return "\n".join(lines) + "\n"
+
+
+def sha256(path: Path) -> str:
+    from skena_bench.core import sha256_file
+
+    return sha256_file(path)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("results", type=Path, help="directory of results files")
     parser.add_argument("--agents", nargs="+", default=["random", "skenavigator"], help="agent names; the first "
                         "is the baseline the others are compared with")  # fmt: skip
     parser.add_argument("--traces", type=Path, help="a --record directory with DAGP traces")
+    parser.add_argument("--card", help="write the model card of this shipped agent beside its weights")
+    parser.add_argument("--machine", default="2-core x86 CPU, 24 GB, no GPU (the project's development machine)",
+                        help="the training machine, for the model card")  # fmt: skip
     args = parser.parse_args(argv)
-    print(tables(load_results(args.results), args.agents))
+    results = load_results(args.results)
+    if args.card:
+        from skena_baselines.skenavigator.agent import WEIGHTS
+
+        card = model_card(args.card, results, WEIGHTS, args.machine)
+        (WEIGHTS / f"{args.card}.md").write_text(card)
+        print(card)
+        return 0
+    print(tables(results, args.agents))
     if args.traces:
         print(goal_error_table(args.traces))
     return 0
