@@ -1,0 +1,65 @@
+"""Score a checkpoint on train episodes (never val), to choose its STOP rule: ``stop_threshold`` or plain sampling.
+
+    python -m skena_baselines.skenavigator.probe RUN/model.pt --variant full --rule 0.35 --episodes 30
+
+``--rule sample`` samples every action from the policy; a number STOPs when the STOP probability reaches it and
+samples among the moves otherwise. Episodes are train indices ``--first`` .. ``--first + episodes - 1`` (50000 on:
+past the 4,000 demonstration episodes), each reset with its index as the seed. Prints SR, SPL, steps, DTG and the
+fraction of episodes that called STOP.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+from skena_baselines.skenavigator.agent import (
+    SkeNavigatorAgent,
+    SkeNavigatorDepthAgent,
+    SkeNavigatorMapAgent,
+    SkeNavigatorRGBDAgent,
+)
+
+from skena_bench.agents import EpisodeStart
+from skena_bench.env import SkeNaEnv
+
+AGENTS = {"full": SkeNavigatorAgent, "map": SkeNavigatorMapAgent, "depth": SkeNavigatorDepthAgent,
+          "rgbd": SkeNavigatorRGBDAgent}  # fmt: skip
+
+
+def probe(checkpoint: str, variant: str, rule: str, episodes: int, first: int = 50000) -> dict[str, float]:
+    agent = AGENTS[variant](checkpoint=checkpoint)
+    agent.stop_threshold = None if rule == "sample" else float(rule)
+    env = SkeNaEnv(split="train", renderer="tiny" if agent.rgb else "fast", resolution=agent.resolution,
+                   sketch_size=agent.sketch_size, rgb=agent.rgb)  # fmt: skip
+    results = []
+    for index in range(first, first + episodes):
+        obs, _ = env.reset(seed=index, options={"episode_index": index})
+        assert env.episode is not None
+        agent.reset(EpisodeStart(episode=env.episode, seed=index, task=env.task))
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(agent.act(obs))
+            done = terminated or truncated
+        results.append(env.measure.result())
+    env.close()
+    return {key: float(np.mean([r[name] for r in results]))
+            for key, name in (("SR", "success"), ("SPL", "spl"), ("steps", "steps"), ("DTG", "dtg"),
+                              ("stopped", "called_stop"))}  # fmt: skip
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoint", help="a model.pt of the trainer, or a shipped weights file")
+    parser.add_argument("--variant", choices=list(AGENTS), default="full", help="the checkpoint's variant")
+    parser.add_argument("--rule", default="sample", help="'sample', or a STOP threshold such as 0.35")
+    parser.add_argument("--episodes", type=int, default=30, help="train episodes to play")
+    parser.add_argument("--first", type=int, default=50000, help="first train episode index")
+    args = parser.parse_args(argv)
+    scores = probe(args.checkpoint, args.variant, args.rule, args.episodes, args.first)
+    print(f"{args.variant} rule {args.rule}: " + "  ".join(f"{k} {v:.3f}" for k, v in scores.items()))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
