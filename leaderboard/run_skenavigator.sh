@@ -17,7 +17,9 @@ for agent in "${AGENTS[@]}"; do
     [[ -f "leaderboard/results/${agent}_${split}.json" ]] && continue  # finished
     extra=()
     if [[ "$agent" == skenavigator && "$split" == val_unseen_high ]]; then extra=(--record "$RECORD"); fi
-    "$BIN/skena-bench" eval --agent "$agent" --split "$split" --workers "$WORKERS" --quiet --renderer fast \
+    renderer=fast
+    if [[ "$agent" == *rgbd ]]; then renderer=tiny; fi  # the fast renderer draws depth only
+    "$BIN/skena-bench" eval --agent "$agent" --split "$split" --workers "$WORKERS" --quiet --renderer "$renderer" \
       --out "leaderboard/results/${agent}_${split}.json" --resume "${extra[@]}"
   done
 done
