@@ -175,6 +175,7 @@ def sketch_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
 
 
 def stack_codes(codes: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """One batch from per-episode dicts of tensors (sketch codes, or sketch observations), concatenated key by key."""
     return {k: torch.cat([c[k] for c in codes]) for k in codes[0]}
 
 
@@ -691,7 +692,6 @@ def ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_
         # -- rollout ----------------------------------------------------------------------------------------------
         sketches: dict[int, dict[str, torch.Tensor]] = {}
         uid_of = [0] * n
-        codes = []
         for e, slot in enumerate(slots):
             uid_of[e] = len(sketches)
             sketches[uid_of[e]] = sketch_tensors(slot.obs)
@@ -763,7 +763,7 @@ def ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_
                 envs = order[mb * envs_per_batch : (mb + 1) * envs_per_batch]
                 flat_uid = uids[:, envs].reshape(-1)
                 unique, inverse = torch.unique(flat_uid, return_inverse=True)
-                code = net.encode_sketch(stack_codes_raw([sketches[int(u)] for u in unique]))
+                code = net.encode_sketch(stack_codes([sketches[int(u)] for u in unique]))
                 obs_mb = {k: v[:, envs].reshape(-1, *v.shape[2:]) for k, v in obs_all.items()}
                 inputs, goal = net.step_inputs(obs_mb, {k: v[inverse] for k, v in code.items()},
                                                prevs[:, envs].reshape(-1))  # fmt: skip
@@ -811,10 +811,6 @@ def ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_
         maybe_halt(optimizer, snapshot())
     for slot in slots:
         slot.env.close()
-
-
-def stack_codes_raw(items: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
-    return {k: torch.cat([c[k] for c in items]) for k in items[0]}
 
 
 def parse_args(argv: list[str] | None = None) -> Args:
