@@ -144,6 +144,22 @@ def test_loader_batches_are_torch_ready(collected):
     assert torch.equal(whole["pose"], demos.batch(range(7))["pose"])
 
 
+def test_a_batch_of_some_arrays_and_the_per_episode_sketches_agree_with_the_full_batch(collected):
+    demos = DemoDataset(collected)
+    idx = np.arange(len(demos))
+    full = demos.numpy_batch(idx)
+    some = demos.numpy_batch(idx, keys=("pose", "depth"))
+    assert set(some) == {"pose", "depth"}
+    assert np.array_equal(some["pose"], full["pose"]) and np.array_equal(some["depth"], full["depth"])
+    sketches = demos.episode_sketches()
+    starts = full["step"] == 0
+    assert len(sketches["sketch"]) == int(starts.sum()) == len(demos.episodes())
+    for key in ("sketch", "sketch_start", "sketch_goal", "sketch_heading"):
+        assert np.array_equal(sketches[key], full[key][starts])
+    with pytest.raises(KeyError, match="no array rgb"):
+        demos.numpy_batch(idx[:2], keys=("rgb",))
+
+
 def test_the_first_step_is_what_the_env_shows_at_reset(collected):
     from skena_bench.env import SkeNaEnv
 

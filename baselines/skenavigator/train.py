@@ -35,8 +35,6 @@ at the end), ``log.csv`` (one row per update) and ``curve.png``.
 
 from __future__ import annotations
 
-import argparse
-import csv
 import dataclasses
 import json
 import math
@@ -51,9 +49,9 @@ from typing import Any
 import numpy as np
 import torch
 from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, goal_loss, parameter_count
+from skena_baselines.training import Log, cli_main, rng_state, save_atomic, set_rng_state
 from torch.nn import functional as F
 
-from skena_bench.cli import add_dataclass_options
 from skena_bench.errors import InvalidArgument, UserError
 from skena_bench.nav.mapping import ExplorationMap, MapConfig
 
@@ -381,41 +379,11 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
 # -- checkpoints and the log -----------------------------------------------------------------------------------------
 
 
-def rng_state(rng: np.random.Generator) -> dict[str, Any]:
-    return {"torch": torch.get_rng_state(), "numpy": rng.bit_generator.state, "python": random.getstate()}
-
-
-def set_rng_state(state: dict[str, Any], rng: np.random.Generator) -> None:
-    torch.set_rng_state(state["torch"])
-    rng.bit_generator.state = state["numpy"]
-    random.setstate(state["python"])
-
-
-def save_atomic(obj: Any, path: Path) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
-
-
-class Log:
+class SkeNavigatorLog(Log):
     """``log.csv``: one row per update (phase, counters, losses, episode stats); cut back on resume."""
 
     FIELDS = ["phase", "update", "env_steps", "samples", "wall_s", "lr", "loss", "ce", "goal_loss", "accuracy",
               "policy_loss", "value_loss", "entropy", "episodes", "success", "spl", "mean_reward"]  # fmt: skip
-
-    def __init__(self, path: Path, rows: list[dict[str, Any]]):
-        self.path = path
-        self.rows = rows
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, self.FIELDS)
-            writer.writeheader()
-            writer.writerows(rows)
-
-    def add(self, **row: Any) -> None:
-        row = {k: (f"{v:.6g}" if isinstance(v, float) else v) for k, v in row.items()}
-        self.rows.append(row)
-        with self.path.open("a", newline="") as f:
-            csv.DictWriter(f, self.FIELDS).writerow(row)
 
 
 def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
@@ -496,7 +464,7 @@ def train(args: Args) -> Path:
         optimizer_state, ppo_state = saved["optimizer"], saved["ppo"]
         set_rng_state(saved["rng"], rng)
         print(f"resumed {out} at {state['phase']} update {state['phase_update']} ({state['update']} in all)")
-    log = Log(out / "log.csv", rows)
+    log = SkeNavigatorLog(out / "log.csv", rows)
     started = time.monotonic() - state["wall_s"]
     last_save = time.monotonic()
     print(f"SkeNavigator variant {args.variant}: {parameter_count(net):,} parameters", flush=True)
@@ -813,21 +781,8 @@ def ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_
         slot.env.close()
 
 
-def parse_args(argv: list[str] | None = None) -> Args:
-    parser = argparse.ArgumentParser(
-        description=__doc__.split("\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
-    )
-    add_dataclass_options(parser, Args, variant={"choices": list(VARIANTS)})
-    return Args(**vars(parser.parse_args(argv)))
-
-
 def main(argv: list[str] | None = None) -> int:
-    try:
-        train(parse_args(argv))
-    except UserError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    return 0
+    return cli_main(__doc__.split("\n")[0], Args, train, argv, variant={"choices": list(VARIANTS)})
 
 
 if __name__ == "__main__":

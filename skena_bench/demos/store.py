@@ -207,8 +207,13 @@ class DemoDataset:
             self._open.popitem(last=False)
         return arrays
 
-    def numpy_batch(self, indices: Sequence[int] | np.ndarray) -> dict[str, np.ndarray]:
-        """Transitions ``indices`` (into 0..len-1) as numpy arrays, shaped as the class docstring says."""
+    def numpy_batch(
+        self, indices: Sequence[int] | np.ndarray, keys: Sequence[str] | None = None
+    ) -> dict[str, np.ndarray]:
+        """Transitions ``indices`` (into 0..len-1) as numpy arrays, shaped as the class docstring says.
+
+        ``keys`` limits the batch to those arrays (None: all), e.g. to skip the per-sample copies of the sketch.
+        """
         idx = np.asarray(indices, dtype=np.int64).reshape(-1)
         if idx.size and (idx.min() < 0 or idx.max() >= len(self)):
             raise IndexError(f"transition index outside 0..{len(self) - 1}")
@@ -229,6 +234,11 @@ class DemoDataset:
         }
         if self.has_rgb:
             out["rgb"] = np.empty((b, 3, r, r), np.uint8)
+        if keys is not None:
+            unknown = sorted(set(keys) - set(out))
+            if unknown:
+                raise KeyError(f"no array {', '.join(unknown)} in these demonstrations; they hold {', '.join(out)}")
+            out = {k: out[k] for k in keys}
         shard_of = np.searchsorted(self._starts, idx, side="right") - 1
         for number in np.unique(shard_of):
             where = np.nonzero(shard_of == number)[0]
@@ -236,16 +246,29 @@ class DemoDataset:
             order = np.argsort(rows, kind="stable")  # a memory map reads fastest front to back
             where, rows = where[order], rows[order]
             a = self._shard(int(number))
-            out["depth"][where, 0] = a["depth"][rows] / np.float32(DEPTH_SCALE)
-            if "rgb" in out:
-                out["rgb"][where] = a["rgb"][rows]
-            for key in ("pose", "action", "expert_action", "goal", "distance", "step"):
-                out[key][where] = a[key][rows]
+            if "depth" in out:
+                out["depth"][where, 0] = a["depth"][rows] / np.float32(DEPTH_SCALE)
+            for key in ("rgb", "pose", "action", "expert_action", "goal", "distance", "step"):
+                if key in out:
+                    out[key][where] = a[key][rows]
             episodes = a["episode"][rows]
-            out["sketch"][where] = a["sketch"][episodes]
-            for key in ("sketch_start", "sketch_goal", "sketch_heading", "episode_index"):
-                out[key][where] = a[key][episodes]
+            for key in ("sketch", "sketch_start", "sketch_goal", "sketch_heading", "episode_index"):
+                if key in out:
+                    out[key][where] = a[key][episodes]
         return out
+
+    def episode_sketches(self) -> dict[str, np.ndarray]:
+        """Every episode's ``sketch`` (E, 3, S, S), ``sketch_start``, ``sketch_goal`` and ``sketch_heading``, in order.
+
+        Stored once per episode, so this reads E sketches, not one per transition as ``numpy_batch`` would.
+        """
+        keys = ("sketch", "sketch_start", "sketch_goal", "sketch_heading")
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in keys}
+        for number in range(len(self.shards)):
+            a = self._shard(number)
+            for key in keys:
+                parts[key].append(np.asarray(a[key]))
+        return {k: np.concatenate(v) for k, v in parts.items()}
 
     def batch(self, indices: Sequence[int] | np.ndarray) -> dict[str, torch.Tensor]:
         """Transitions ``indices`` as a dict of torch tensors with a leading batch dimension."""

@@ -1,0 +1,281 @@
+"""FloDiff's networks, scaled to a CPU: the condition encoder, the 1-D conditional U-Net and the distance head.
+
+FloDiff (FloNa, "Floor Plan Guided Embodied Visual Navigation") is a NoMaD-style diffusion policy conditioned on a
+floor plan; SkeNa's paper feeds it the sketch in the floor plan's place. As here:
+
+- **Condition.** Each of the current and ``context`` past depth frames through one small CNN (FloDiff uses
+  EfficientNet-B0 per frame; on this CPU a quarter-width NatureCNN, ``skena_bench.sb3.small_cnn``), one token each;
+  the sketch stacked with the current frame (resized to the sketch) through a second CNN, one token; one token of
+  the odometry pose and the sketch's markers (start, goal, start heading, and the goal in the start arrow's axes).
+  A small transformer fuses the tokens (with a learned position embedding per slot) and their mean is the condition.
+- **Noise prediction.** A 1-D U-Net over ``horizon`` future 2-D waypoints in the agent's frame (x forward, y left,
+  divided by ``waypoint_scale``), every residual block FiLM-conditioned on the condition and the diffusion step
+  (the design of diffusion_policy's ``ConditionalUnet1D``, written here at a smaller size).
+- **Distance head.** An MLP from the condition to the geodesic distance to the goal, metres.
+
+The DDPM noise schedule is ``diffusers``' ``DDPMScheduler`` (``scheduler()``), as FloDiff and NoMaD use it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import torch
+from skena_baselines.skenavigator.model import sketch_to_start_frame
+from torch import nn
+from torch.nn import functional as F
+
+from skena_bench.errors import InvalidArgument
+from skena_bench.sb3 import small_cnn
+
+VECTOR = 12
+"""Width of the pose-and-markers input: pose (x, y over pose_scale, sin and cos yaw), start and goal markers,
+sin and cos of the start heading, the goal in the start arrow's axes (sketch units)."""
+
+
+@dataclass(frozen=True)
+class FloDiffConfig:
+    """The sizes of a FloDiff model (saved in every checkpoint; an agent rebuilds the model from it)."""
+
+    resolution: int = 64
+    """Depth frames, pixels (square)."""
+    sketch_size: int = 128
+    """Sketch side, pixels."""
+    context: int = 3
+    """Past depth frames besides the current one (FloDiff's context size)."""
+    horizon: int = 8
+    """Future waypoints predicted."""
+    waypoint_stride: int = 2
+    """Env steps between two waypoints of an expert trajectory."""
+    waypoint_scale: float = 4.0
+    """Metres that count as 1 in the normalised waypoints (the reach of ``horizon * waypoint_stride`` steps)."""
+    token_dim: int = 128
+    """Width of every token and of the condition."""
+    layers: int = 2
+    """Transformer layers fusing the tokens."""
+    heads: int = 4
+    """Attention heads."""
+    unet_dims: tuple[int, ...] = (64, 128)
+    """Channels of the U-Net's levels (each level after the first halves the horizon)."""
+    unet_blocks: int = 1
+    """FiLM residual blocks per U-Net level and in its middle (diffusion_policy has 2; 1 halves the CPU time of
+    the 10 denoising calls of every plan)."""
+    kernel_size: int = 3
+    """Temporal kernel of the U-Net's convolutions."""
+    step_dim: int = 64
+    """Width of the diffusion step's sinusoidal embedding."""
+    diffusion_steps: int = 10
+    """DDPM steps, for training and for sampling (as published)."""
+    max_depth: float = 5.0
+    """Depth divisor (the camera's far clip)."""
+    pose_scale: float = 10.0
+    """Odometry metres that count as 1 in the pose input."""
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "unet_dims", tuple(int(d) for d in self.unet_dims))  # a list, read back from a file
+        if self.horizon % 2 ** (len(self.unet_dims) - 1):
+            raise InvalidArgument(
+                f"horizon {self.horizon} must be divisible by 2^{len(self.unet_dims) - 1} (the U-Net halves it "
+                f"{len(self.unet_dims) - 1} times); pick a multiple or fewer unet_dims"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+
+def scheduler(config: FloDiffConfig):
+    """The DDPM noise scheduler of FloDiff: ``squaredcos_cap_v2``, epsilon prediction, clipped samples."""
+    from diffusers import DDPMScheduler
+
+    return DDPMScheduler(
+        num_train_timesteps=config.diffusion_steps,
+        beta_schedule="squaredcos_cap_v2",
+        clip_sample=True,
+        prediction_type="epsilon",
+    )
+
+
+def condition_vector(pose, sketch_start, sketch_goal, sketch_heading, pose_scale: float) -> torch.Tensor:
+    """(B, VECTOR): the odometry pose and the sketch's markers, as the condition encoder reads them."""
+    heading = sketch_heading.reshape(-1)
+    goal_axes = sketch_to_start_frame(sketch_goal[:, None], sketch_start, heading)[:, 0]
+    return torch.cat(
+        [
+            pose[:, :2] / pose_scale,
+            torch.sin(pose[:, 2:3]),
+            torch.cos(pose[:, 2:3]),
+            sketch_start,
+            sketch_goal,
+            torch.sin(heading)[:, None],
+            torch.cos(heading)[:, None],
+            goal_axes,
+        ],
+        dim=1,
+    )
+
+
+class ConditionEncoder(nn.Module):
+    """Depth frames, sketch and pose/markers -> one (B, token_dim) condition."""
+
+    def __init__(self, config: FloDiffConfig):
+        super().__init__()
+        c = config
+        self.config = c
+        self.frame = small_cnn(1, c.resolution, c.token_dim)
+        self.sketch = small_cnn(4, c.sketch_size, c.token_dim)
+        self.vector = nn.Sequential(nn.Linear(VECTOR, c.token_dim), nn.ReLU(), nn.Linear(c.token_dim, c.token_dim))
+        self.position = nn.Parameter(torch.randn(c.context + 3, c.token_dim) * 0.02)
+        layer = nn.TransformerEncoderLayer(
+            c.token_dim, c.heads, dim_feedforward=2 * c.token_dim, dropout=0.0, batch_first=True, norm_first=True
+        )
+        self.fuse = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
+
+    def forward(self, depth: torch.Tensor, sketch: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
+        """``depth`` (B, context + 1, H, W) metres, oldest first; ``sketch`` (B, 3, S, S) uint8; ``vector`` (B, 12)."""
+        c = self.config
+        b, frames = depth.shape[:2]
+        scaled = depth / c.max_depth
+        tokens = self.frame(scaled.reshape(b * frames, 1, *depth.shape[2:])).reshape(b, frames, -1)
+        current = F.interpolate(scaled[:, -1:], size=(c.sketch_size, c.sketch_size), mode="nearest")
+        sketch_token = self.sketch(torch.cat([sketch.float() / 255.0, current], dim=1))
+        all_tokens = torch.cat([tokens, sketch_token[:, None], self.vector(vector)[:, None]], dim=1) + self.position
+        return self.fuse(all_tokens).mean(dim=1)
+
+
+class StepEmbedding(nn.Module):
+    """The diffusion step as sinusoids of geometric frequencies, (B,) -> (B, dim)."""
+
+    def __init__(self, dim: int):
+        super().__init__()
+        self.dim = dim
+
+    def forward(self, step: torch.Tensor) -> torch.Tensor:
+        half = self.dim // 2
+        freq = torch.exp(-math.log(10000.0) * torch.arange(half, dtype=torch.float32) / (half - 1))
+        angle = step.float()[:, None] * freq[None]
+        return torch.cat([angle.sin(), angle.cos()], dim=1)
+
+
+class ConvBlock(nn.Module):
+    """Conv1d, GroupNorm, Mish."""
+
+    def __init__(self, cin: int, cout: int, kernel: int):
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv1d(cin, cout, kernel, padding=kernel // 2), nn.GroupNorm(8, cout), nn.Mish())
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net(x)
+
+
+class FiLMResidual(nn.Module):
+    """Two conv blocks; the condition scales and shifts the first one's output per channel (FiLM)."""
+
+    def __init__(self, cin: int, cout: int, cond_dim: int, kernel: int):
+        super().__init__()
+        self.first = ConvBlock(cin, cout, kernel)
+        self.second = ConvBlock(cout, cout, kernel)
+        self.film = nn.Sequential(nn.Mish(), nn.Linear(cond_dim, 2 * cout))
+        self.skip = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
+
+    def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        scale, shift = self.film(cond)[:, :, None].chunk(2, dim=1)
+        h = self.first(x) * (1 + scale) + shift
+        return self.second(h) + self.skip(x)
+
+
+class ConditionalUNet1D(nn.Module):
+    """Noise prediction over (B, 2, horizon) waypoints, FiLM-conditioned on (condition, diffusion step)."""
+
+    def __init__(self, config: FloDiffConfig):
+        super().__init__()
+        c = config
+        dims = (2, *c.unet_dims)
+        cond_dim = c.token_dim + c.step_dim
+        wide = 4 * c.step_dim
+        self.step = nn.Sequential(
+            StepEmbedding(c.step_dim), nn.Linear(c.step_dim, wide), nn.Mish(), nn.Linear(wide, c.step_dim)
+        )
+        levels = list(zip(dims[:-1], dims[1:]))
+        n = c.unet_blocks
+        self.down = nn.ModuleList()
+        for i, (cin, cout) in enumerate(levels):
+            blocks = [FiLMResidual(cin if j == 0 else cout, cout, cond_dim, c.kernel_size) for j in range(n)]
+            resample = nn.Identity() if i == len(levels) - 1 else nn.Conv1d(cout, cout, 3, stride=2, padding=1)
+            self.down.append(nn.ModuleList([nn.ModuleList(blocks), resample]))
+        width = dims[-1]
+        self.mid = nn.ModuleList([FiLMResidual(width, width, cond_dim, c.kernel_size) for _ in range(n)])
+        self.up = nn.ModuleList()
+        for cin, cout in reversed(levels[1:]):
+            blocks = [FiLMResidual(2 * cout if j == 0 else cin, cin, cond_dim, c.kernel_size) for j in range(n)]
+            self.up.append(nn.ModuleList([nn.ModuleList(blocks), nn.ConvTranspose1d(cin, cin, 4, stride=2, padding=1)]))
+        self.out = nn.Sequential(ConvBlock(dims[1], dims[1], c.kernel_size), nn.Conv1d(dims[1], 2, 1))
+
+    def forward(self, sample: torch.Tensor, step: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        """``sample`` (B, horizon, 2); ``step`` (B,); ``condition`` (B, token_dim) -> (B, horizon, 2)."""
+        cond = torch.cat([condition, self.step(step)], dim=1)
+        x = sample.transpose(1, 2)
+        skips = []
+        for blocks, downsample in self.down:
+            for block in blocks:
+                x = block(x, cond)
+            skips.append(x)
+            x = downsample(x)
+        for block in self.mid:
+            x = block(x, cond)
+        for blocks, upsample in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            for block in blocks:
+                x = block(x, cond)
+            x = upsample(x)
+        return self.out(x).transpose(1, 2)
+
+
+class FloDiffNet(nn.Module):
+    """The three parts FloDiff trains jointly."""
+
+    def __init__(self, config: FloDiffConfig):
+        super().__init__()
+        self.config = config
+        self.encoder = ConditionEncoder(config)
+        self.noise = ConditionalUNet1D(config)
+        self.distance = nn.Sequential(
+            nn.Linear(config.token_dim, config.token_dim // 2), nn.ReLU(), nn.Linear(config.token_dim // 2, 1)
+        )
+
+    def condition(self, batch: dict[str, torch.Tensor], encoder=None) -> torch.Tensor:
+        """The condition of a batch: ``depth`` (B, context + 1, H, W), ``sketch``, ``pose`` and the markers.
+
+        ``encoder`` stands in for ``self.encoder`` (a traced copy, in the agent)."""
+        c = self.config
+        vector = condition_vector(
+            batch["pose"], batch["sketch_start"], batch["sketch_goal"], batch["sketch_heading"], c.pose_scale
+        )
+        return (self.encoder if encoder is None else encoder)(batch["depth"], batch["sketch"], vector)
+
+    def predict_distance(self, condition: torch.Tensor) -> torch.Tensor:
+        """(B,) metres to the goal."""
+        return self.distance(condition)[:, 0]
+
+    @torch.no_grad()
+    def sample(self, condition: torch.Tensor, noise_scheduler, generator: torch.Generator | None = None, noise=None):
+        """Waypoints (B, horizon, 2) in metres (agent frame) by running the reverse diffusion from Gaussian noise.
+
+        ``noise`` stands in for ``self.noise`` (the agent passes a traced copy, the same function at half the
+        Python overhead).
+        """
+        c = self.config
+        noise = self.noise if noise is None else noise
+        b = condition.shape[0]
+        x = torch.randn(b, c.horizon, 2, generator=generator)
+        noise_scheduler.set_timesteps(c.diffusion_steps)
+        for t in noise_scheduler.timesteps:
+            eps = noise(x, t.reshape(1).expand(b), condition)
+            x = noise_scheduler.step(eps, t, x, generator=generator).prev_sample
+        return x * c.waypoint_scale
+
+
+def parameter_count(net: nn.Module) -> int:
+    return sum(p.numel() for p in net.parameters())
