@@ -142,29 +142,72 @@ def occupancy_slice(scene: Scene, cell: float, z_low: float, z_high: float, marg
     return occupied, inside_rooms, x0, y0
 
 
+@dataclass(frozen=True)
+class _Footprint:
+    """An axis-aligned rectangle, for ``_box_cells``."""
+
+    x0: float
+    y0: float
+    x1: float
+    y1: float
+
+
+MESH_SUPERSAMPLE = 8
+"""Meshes are painted on a grid this many times finer, then a cell is occupied where any of its fine pixels is."""
+
+
 def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: float, y0: float, cell: float) -> None:
-    """Paint a mesh's footprint in the slab: triangles crossing it, and closed cross-sections filled."""
-    tri = mesh.vertices[mesh.faces]
-    z = tri[:, :, 2]
-    hit = (z.max(axis=1) > z_low) & (z.min(axis=1) < z_high)
-    polys = [_to_pixels(t[:, :2], x0, y0, cell) for t in tri[hit]]
-    if polys:
-        cv2.fillPoly(canvas, polys, 1, lineType=cv2.LINE_8, shift=4)
-        cv2.polylines(canvas, polys, True, 1, lineType=cv2.LINE_8, shift=4)
-    # Vertical faces only paint outlines; slicing at a few heights fills solid interiors
-    # (one fillPoly call per slice uses even-odd filling, so a wall's annulus stays hollow).
+    """Paint the cells a mesh occupies in the slab ``z_low..z_high``: what its surfaces and its solids cover.
+
+    A *solid* (a watertight connected component: a wall or a piece of furniture modelled as a closed body)
+    occupies its cross-sections, filled, at a few heights of the slab (one body at a time: touching bodies traced
+    as one outline are no simple polygon). A *surface* (the rest: a scan's walls, a table top) occupies where its
+    triangles that cross the slab project, outlines included (a vertical face projects to a line).
+
+    A cross-section that is an axis-aligned rectangle (a box's) occupies exactly the cells a box does; other
+    shapes are painted on a grid ``MESH_SUPERSAMPLE`` times finer (OpenCV fills every fine pixel a polygon
+    overlaps, and a line's pixels), and a cell is occupied when any of its fine pixels is.
+    """
     import trimesh  # heavy, and only scenes with meshes need it
 
+    k = MESH_SUPERSAMPLE
+    fine = np.zeros((canvas.shape[0] * k, canvas.shape[1] * k), dtype=np.uint8)
+    fine_cell = cell / k
     tm = trimesh.Trimesh(mesh.vertices, mesh.faces, process=False)
-    for height in np.linspace(z_low, z_high, 5)[1:-1]:
-        section = tm.section(plane_origin=(0.0, 0.0, float(height)), plane_normal=(0.0, 0.0, 1.0))
-        if section is None:
+    groups = trimesh.graph.connected_components(tm.face_adjacency, nodes=np.arange(len(tm.faces)), min_len=1)
+    surface_faces = []
+    for faces in groups:
+        body = tm.submesh([faces], append=True, repair=False)
+        lo, hi = body.bounds[:, 2]
+        if hi <= z_low or lo >= z_high:
             continue
-        loops = [_to_pixels(np.asarray(d)[:, :2], x0, y0, cell) for d in section.discrete]
-        closed = [lp for lp, d in zip(loops, section.discrete) if np.allclose(d[0], d[-1])]
-        if closed:
-            cv2.fillPoly(canvas, closed, 1, lineType=cv2.LINE_8, shift=4)
-        cv2.polylines(canvas, loops, False, 1, lineType=cv2.LINE_8, shift=4)
+        if not body.is_watertight:
+            surface_faces.append(faces)
+            continue
+        for height in np.linspace(max(z_low, lo), min(z_high, hi), 5)[1:-1]:
+            section = body.section(plane_origin=(0.0, 0.0, float(height)), plane_normal=(0.0, 0.0, 1.0))
+            if section is None:
+                continue
+            loops = []
+            for d in section.discrete:
+                xy = np.asarray(d)[:, :2]
+                (lo_x, lo_y), (hi_x, hi_y) = xy.min(axis=0), xy.max(axis=0)
+                area = abs(np.dot(xy[:, 0], np.roll(xy[:, 1], -1)) - np.dot(xy[:, 1], np.roll(xy[:, 0], -1))) / 2
+                if abs(area - (hi_x - lo_x) * (hi_y - lo_y)) <= 1e-9 * max(area, 1.0):  # fills its bounding box
+                    rows, cols = _box_cells(x0, y0, cell, canvas.shape, _Footprint(lo_x, lo_y, hi_x, hi_y))
+                    canvas[rows, cols] = 1
+                else:
+                    loops.append(_to_pixels(xy, x0, y0, fine_cell))
+            cv2.fillPoly(fine, loops, 1, lineType=cv2.LINE_8, shift=4)
+    if surface_faces:
+        tri = mesh.vertices[mesh.faces[np.concatenate(surface_faces)]]
+        z = tri[:, :, 2]
+        hit = (z.max(axis=1) > z_low) & (z.min(axis=1) < z_high)
+        polys = [_to_pixels(t[:, :2], x0, y0, fine_cell) for t in tri[hit]]
+        if polys:
+            cv2.fillPoly(fine, polys, 1, lineType=cv2.LINE_8, shift=4)
+            cv2.polylines(fine, polys, True, 1, lineType=cv2.LINE_8, shift=4)
+    canvas |= fine.reshape(canvas.shape[0], k, canvas.shape[1], k).any(axis=(1, 3)).astype(np.uint8)
 
 
 def room_id_raster(scene: Scene, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
