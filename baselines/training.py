@@ -76,3 +76,30 @@ def cli_main(
         print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
+
+
+def play_train_episodes(agent: Any, episodes: int, first: int = 50000, renderer: str = "fast") -> dict[str, float]:
+    """Mean SR, SPL, steps, DTG and STOP rate of ``agent`` on train episodes ``first .. first + episodes - 1``.
+
+    For choosing a decision rule (a STOP threshold) on train episodes, never on val ones. Index 50000 on lies past
+    every demonstration collection's episodes; each episode is reset with its index as the seed.
+    """
+    from skena_bench.agents import EpisodeStart
+    from skena_bench.env import SkeNaEnv
+
+    env = SkeNaEnv(split="train", renderer=renderer, resolution=agent.resolution, sketch_size=agent.sketch_size,
+                   rgb=bool(getattr(agent, "rgb", False)))  # fmt: skip
+    results = []
+    for index in range(first, first + episodes):
+        obs, _ = env.reset(seed=index, options={"episode_index": index})
+        assert env.episode is not None
+        agent.reset(EpisodeStart(episode=env.episode, seed=index, task=env.task))
+        done = False
+        while not done:
+            obs, _, terminated, truncated, _ = env.step(agent.act(obs))
+            done = terminated or truncated
+        results.append(env.measure.result())
+    env.close()
+    return {key: float(np.mean([r[name] for r in results]))
+            for key, name in (("SR", "success"), ("SPL", "spl"), ("steps", "steps"), ("DTG", "dtg"),
+                              ("stopped", "called_stop"))}  # fmt: skip

@@ -12,16 +12,13 @@ from __future__ import annotations
 
 import argparse
 
-import numpy as np
 from skena_baselines.skenavigator.agent import (
     SkeNavigatorAgent,
     SkeNavigatorDepthAgent,
     SkeNavigatorMapAgent,
     SkeNavigatorRGBDAgent,
 )
-
-from skena_bench.agents import EpisodeStart
-from skena_bench.env import SkeNaEnv
+from skena_baselines.training import play_train_episodes
 
 AGENTS = {"full": SkeNavigatorAgent, "map": SkeNavigatorMapAgent, "depth": SkeNavigatorDepthAgent,
           "rgbd": SkeNavigatorRGBDAgent}  # fmt: skip
@@ -30,22 +27,7 @@ AGENTS = {"full": SkeNavigatorAgent, "map": SkeNavigatorMapAgent, "depth": SkeNa
 def probe(checkpoint: str, variant: str, rule: str, episodes: int, first: int = 50000) -> dict[str, float]:
     agent = AGENTS[variant](checkpoint=checkpoint)
     agent.stop_threshold = None if rule == "sample" else float(rule)
-    env = SkeNaEnv(split="train", renderer="tiny" if agent.rgb else "fast", resolution=agent.resolution,
-                   sketch_size=agent.sketch_size, rgb=agent.rgb)  # fmt: skip
-    results = []
-    for index in range(first, first + episodes):
-        obs, _ = env.reset(seed=index, options={"episode_index": index})
-        assert env.episode is not None
-        agent.reset(EpisodeStart(episode=env.episode, seed=index, task=env.task))
-        done = False
-        while not done:
-            obs, _, terminated, truncated, _ = env.step(agent.act(obs))
-            done = terminated or truncated
-        results.append(env.measure.result())
-    env.close()
-    return {key: float(np.mean([r[name] for r in results]))
-            for key, name in (("SR", "success"), ("SPL", "spl"), ("steps", "steps"), ("DTG", "dtg"),
-                              ("stopped", "called_stop"))}  # fmt: skip
+    return play_train_episodes(agent, episodes, first, renderer="tiny" if agent.rgb else "fast")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -1,0 +1,45 @@
+"""Ship a trained FloDiff: ``RUN/model.pt`` -> ``weights/flodiff.pt`` (float16 EMA weights), its curve and STOP rule.
+
+    python -m skena_baselines.flodiff.export RUN --stop-distance 0.75
+
+The shipped file is what the committed results were measured with: evaluate after exporting, never before.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+from pathlib import Path
+
+import torch
+from skena_baselines.flodiff.agent import WEIGHTS
+from skena_baselines.flodiff.train import plot_curve
+
+
+def export(run: Path, stop_distance: float, replan_every: int, weights: Path = WEIGHTS) -> Path:
+    saved = torch.load(run / "model.pt", map_location="cpu", weights_only=True)
+    weights.mkdir(parents=True, exist_ok=True)
+    half = {k: (v.half() if v.is_floating_point() else v) for k, v in saved["model"].items()}
+    meta = {**saved["meta"], "stop_distance": float(stop_distance), "replan_every": int(replan_every)}
+    meta["args"] = json.loads((run / "model.json").read_text())["args"]
+    out = weights / "flodiff.pt"
+    torch.save({"config": saved["config"], "model": half, "meta": meta}, out)
+    with (run / "log.csv").open() as f:
+        plot_curve(list(csv.DictReader(f)), weights / "flodiff_curve.png")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run", type=Path, help="the training run's --out directory")
+    parser.add_argument("--stop-distance", type=float, required=True, help="metres (chosen on train episodes)")
+    parser.add_argument("--replan-every", type=int, default=4, help="steps per plan (chosen on train episodes)")
+    args = parser.parse_args(argv)
+    out = export(args.run, args.stop_distance, args.replan_every)
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
