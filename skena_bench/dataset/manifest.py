@@ -46,18 +46,21 @@ class SplitEntry:
 
 @dataclass(frozen=True)
 class SceneEntry:
-    """One scene of the dataset: how to regenerate it and the hash it must then have."""
+    """One scene of the dataset: how to regenerate (or where to read) it and the hash it must then have."""
 
     seed: int
-    """Seed of the procedural scene generator."""
+    """Seed of the procedural scene generator; for an imported scene, its number in the build (sorted by name)."""
     group: Literal["seen", "unseen"]
     """``seen``: train and val_seen; ``unseen``: val_unseen only."""
     content_hash: str
-    """``Scene.content_hash()`` of the regenerated scene."""
+    """``Scene.content_hash()`` of the regenerated (or stored) scene."""
     rooms: int
     """Rooms in the scene."""
     floor_area: float
     """Floor area, m^2 (2 decimals)."""
+    file: str | None = None
+    """An imported scene's file in the dataset (``scenes/<name>.json.gz``, checksummed in ``files``); None (and
+    absent from the file) for a procedural scene, which is regenerated from its seed."""
 
 
 @dataclass(frozen=True)

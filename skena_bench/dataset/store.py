@@ -190,6 +190,18 @@ class Dataset:
             entry = self.manifest.scenes.get(scene_id)
             if entry is None:
                 raise DatasetError(f"scene {scene_id!r} is not part of {self.version}")
+            if entry.file is not None:
+                path = self.root / entry.file
+                if not path.is_file():
+                    raise DatasetError(f"scene file {path} is missing; restore it or rebuild the dataset")
+                scene = Scene.load(path)
+                if scene.content_hash() != entry.content_hash:
+                    raise DatasetError(
+                        f"scene file {path} has hash {scene.content_hash()[:12]}..., the dataset "
+                        f"expects {entry.content_hash[:12]}...: restore it or rebuild the dataset"
+                    )
+                self._scenes[scene_id] = scene
+                return scene
             scene = _cached_scene(entry.content_hash) or generate_apartment(entry.seed)
             if scene.content_hash() != entry.content_hash:
                 raise DatasetError(

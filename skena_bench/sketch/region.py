@@ -32,11 +32,11 @@ class RouteRegion:
     """World (xmin, ymin, xmax, ymax) of the crop, margin included."""
 
 
-def segment_rooms(layout: OccupancyMap, min_room_area: float = 2.0, door_width: float = 1.0) -> tuple[Room, ...]:
-    """Rooms of a layout that has none, by watershed on the distance transform of free space.
+def room_labels(layout: OccupancyMap, door_width: float = 1.0) -> np.ndarray:
+    """int32 (H, W): watershed basins of the layout's free space, 1..K (0 outside free space).
 
-    Room centres are the maxima of the distance to the nearest wall that stand well
-    above the half-width of a door, so basins split at doorways.
+    Basin centres are the maxima of the distance to the nearest wall that stand well above the half-width of a
+    door, so basins split at doorways.
     """
     dist = ndimage.distance_transform_edt(layout.free) * layout.cell
     size = max(3, int(round(door_width / layout.cell)) | 1)
@@ -44,9 +44,14 @@ def segment_rooms(layout: OccupancyMap, min_room_area: float = 2.0, door_width: 
     markers, count = ndimage.label(ndimage.binary_dilation(peaks, iterations=2) & layout.free)
     if count == 0:
         markers, count = ndimage.label(layout.free)
-    labels = _priority_flood(-dist, markers, layout.free)
+    return _priority_flood(-dist, markers, layout.free)
+
+
+def segment_rooms(layout: OccupancyMap, min_room_area: float = 2.0, door_width: float = 1.0) -> tuple[Room, ...]:
+    """Rooms of a layout that has none, by watershed on the distance transform of free space (``room_labels``)."""
+    labels = room_labels(layout, door_width)
     rooms = []
-    for k in range(1, count + 1):
+    for k in range(1, int(labels.max()) + 1):
         mask = ((labels == k) & layout.free).astype(np.uint8)
         if mask.sum() * layout.cell**2 < min_room_area:
             continue

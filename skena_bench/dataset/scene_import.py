@@ -1,0 +1,388 @@
+"""Real scenes: triangle-mesh files (``.glb``/``.gltf``/``.obj``/``.ply``) into skena-bench scenes, one per storey.
+
+    skena-bench scenes import house.glb --out scenes/          # Matterport3D / HM3D .glb: y up, metres
+    skena-bench scenes import flat.obj --up z --scale 0.01 --out scenes/   # an .obj in centimetres, z up
+
+What happens to a file, in order (``import_mesh``):
+
+1. **Read** with trimesh (every node of a glTF scene graph placed by its transform); face colours from the file's
+   colours or textures where trimesh gives them, quantised into at most ``MAX_COLOR_GROUPS`` meshes.
+2. **Up axis** to z: given (``up``), or glTF's convention (y) for ``.glb``/``.gltf``, or for other formats the
+   axis along which the model is thinnest (an indoor model is wider than it is tall), said in the notes.
+3. **Units**: multiplied by ``scale``; a model more than ``MAX_EXTENT`` metres across is refused as not in metres.
+4. **Floors** from the histogram of upward-facing triangle area over height (``FLOOR_BIN`` bins): every level
+   holding at least ``min_floor_area`` m^2 and a quarter of the largest level is a floor, levels nearer than
+   ``MIN_STOREY`` to a lower floor merged into it. One scene per floor (``floor`` picks one): the triangles from
+   just below it to just below the next floor, moved so that the floor lies at z = 0.
+5. **Rooms** from a Matterport3D ``.house`` file beside the mesh (or given) for its regions on that level, else
+   from the distance-transform watershed of the free floor (``skena_bench.sketch.region.segment_rooms``).
+6. **Checks**: a storey whose free space cannot hold an episode (its largest free area is less than
+   ``MIN_EPISODE_SPAN`` across) is refused with the numbers.
+
+Scenes are written as ``<name>.json.gz`` with an ``index.json`` of names, content hashes and sources.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy import ndimage
+
+from skena_bench.config import TaskConfig
+from skena_bench.core import sha256_file
+from skena_bench.dataset.import_config import ImportOptions, MeshImportError
+from skena_bench.scenes.types import Mesh, Room, Scene
+
+FORMATS = (".glb", ".gltf", ".obj", ".ply")
+"""Mesh files the importer reads."""
+FLOOR_BIN = 0.05
+"""Height bins of the floor histogram, metres."""
+MIN_STOREY = 1.8
+"""Floors nearer than this above a lower floor are part of the lower storey (steps, a sunken room)."""
+MAX_EXTENT = 300.0
+"""A model wider than this (metres, after --scale) is taken for one in other units."""
+MIN_EPISODE_SPAN = 5.0
+"""An episode needs a geodesic distance of 5 m (SPEC): a storey whose largest free area spans less holds none."""
+MAX_COLOR_GROUPS = 24
+"""Face colours are quantised into at most this many meshes (a ``Mesh`` has one colour)."""
+UPWARD = 0.9
+"""A triangle faces up when the z component of its unit normal exceeds this."""
+_TASK = TaskConfig()
+
+MATTERPORT_REGION_TYPES = {
+    "a": "bathroom", "b": "bedroom", "c": "closet", "d": "dining room", "e": "entryway", "f": "family room",
+    "g": "garage", "h": "hallway", "i": "library", "j": "laundry room", "k": "kitchen", "l": "living room",
+    "m": "meeting room", "n": "lounge", "o": "office", "p": "porch", "r": "rec room", "s": "stairs",
+    "t": "toilet", "u": "utility room", "v": "tv room", "w": "workout room", "x": "outdoor", "y": "balcony",
+    "z": "other room", "B": "bar", "C": "classroom", "D": "dining booth", "S": "spa", "Z": "junk",
+}  # fmt: skip
+"""Matterport3D's region label codes (its data organisation notes) -> our room types."""
+
+
+@dataclass
+class Triangles:
+    """A model as one triangle soup: (N, 3) vertices, (M, 3) faces, (M, 3) face colours in [0, 1]."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    colors: np.ndarray
+    notes: list[str] = field(default_factory=list)
+
+
+def read_triangles(path: Path) -> Triangles:
+    """Every triangle of a mesh file, placed by its scene graph; MeshImportError if trimesh cannot read it."""
+    import trimesh
+
+    if path.suffix.lower() not in FORMATS:
+        raise MeshImportError(f"{path}: not a mesh file skena-bench reads ({', '.join(FORMATS)})")
+    try:
+        loaded = trimesh.load(path, force="scene", process=False)
+        mesh = loaded.to_geometry() if hasattr(loaded, "to_geometry") else loaded.dump(concatenate=True)
+    except Exception as exc:  # trimesh raises many types for a broken file
+        raise MeshImportError(f"{path} cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise MeshImportError(f"{path} holds no triangles (a point cloud or an empty file?)")
+    try:
+        visual = mesh.visual if mesh.visual.kind != "texture" else mesh.visual.to_color()
+        colors = np.asarray(visual.face_colors, dtype=np.float64)[:, :3] / 255.0
+    except Exception:  # no colours, or a texture trimesh cannot sample: grey
+        colors = np.full((len(mesh.faces), 3), 0.7)
+    return Triangles(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), colors)
+
+
+def to_z_up(tri: Triangles, up: str, suffix: str) -> str:
+    """Rotate ``tri`` in place so that its up axis is z; the axis used (``auto`` resolved)."""
+    if up == "auto":
+        if suffix in (".glb", ".gltf"):
+            up = "y"
+            tri.notes.append("up axis y (glTF's convention; pass --up z for a file that breaks it)")
+        else:
+            extent = np.ptp(tri.vertices, axis=0)
+            up = "yz"[int(np.argmin(extent[1:]))] if np.argmin(extent) != 0 else "z"
+            tri.notes.append(f"up axis {up} (the thinnest of y and z: {extent[1]:.1f} and {extent[2]:.1f} units; "
+                             "pass --up to override)")  # fmt: skip
+    if up == "y":  # (x, y, z) with y up -> (x, -z, y): right-handed, z up
+        v = tri.vertices
+        tri.vertices = np.stack([v[:, 0], -v[:, 2], v[:, 1]], axis=1)
+    return up
+
+
+def face_normals_and_areas(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    tri = vertices[faces]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    norm = np.linalg.norm(cross, axis=1)
+    return cross / np.maximum(norm, 1e-12)[:, None], norm / 2
+
+
+def find_floors(tri: Triangles, min_area: float) -> list[float]:
+    """Heights of the floors: levels of upward-facing area, the lowest of each storey (see the module notes)."""
+    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
+    up = normals[:, 2] > UPWARD
+    if not up.any():
+        return []
+    z = tri.vertices[tri.faces[up]][:, :, 2].mean(axis=1)
+    lo = z.min()
+    bins = np.floor((z - lo) / FLOOR_BIN).astype(int)
+    level_area = np.bincount(bins, weights=areas[up])
+    floors: list[float] = []
+    threshold = max(min_area, 0.25 * level_area.max())
+    for k in np.nonzero(level_area >= threshold)[0]:
+        height = float(np.average(z[bins == k], weights=areas[up][bins == k]))
+        if floors and height - floors[-1] < MIN_STOREY:
+            continue
+        floors.append(height)
+    return floors
+
+
+def storey(tri: Triangles, floors: list[float], k: int) -> Triangles:
+    """The triangles of storey ``k`` (from just below its floor to just below the next), its floor at z = 0."""
+    lo = floors[k] - 0.1
+    hi = floors[k + 1] - 0.1 if k + 1 < len(floors) else np.inf
+    z = tri.vertices[tri.faces][:, :, 2]
+    keep = (z.max(axis=1) > lo) & (z.min(axis=1) < hi)
+    faces = tri.faces[keep]
+    used, inverse = np.unique(faces, return_inverse=True)
+    vertices = tri.vertices[used] - np.array([0.0, 0.0, floors[k]])
+    return Triangles(vertices, inverse.reshape(-1, 3), tri.colors[keep], list(tri.notes))
+
+
+def color_meshes(tri: Triangles) -> tuple[Mesh, ...]:
+    """The triangles as meshes of one colour each: face colours quantised, at most ``MAX_COLOR_GROUPS`` groups."""
+    levels = 4
+    codes = np.clip((tri.colors * levels).astype(int), 0, levels - 1) @ np.array([levels * levels, levels, 1])
+    kinds, inverse, counts = np.unique(codes, return_inverse=True, return_counts=True)
+    order = np.argsort(-counts)
+    group_of_kind = np.empty(len(kinds), int)
+    group_of_kind[order] = np.minimum(np.arange(len(kinds)), MAX_COLOR_GROUPS - 1)
+    groups = group_of_kind[inverse]
+    meshes = []
+    for g in range(groups.max() + 1):
+        faces = tri.faces[groups == g]
+        if not len(faces):
+            continue
+        used, inverse_v = np.unique(faces, return_inverse=True)
+        color = tuple(float(c) for c in tri.colors[groups == g].mean(axis=0))
+        meshes.append(Mesh(tri.vertices[used], inverse_v.reshape(-1, 3), color=color, label="mesh"))
+    return tuple(meshes)
+
+
+def floor_mask(tri: Triangles, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
+    """bool (H, W): cells under an upward-facing triangle at floor height (z = 0), small seams closed."""
+    normals, _ = face_normals_and_areas(tri.vertices, tri.faces)
+    pts = tri.vertices[tri.faces]
+    at_floor = (normals[:, 2] > UPWARD) & (np.abs(pts[:, :, 2]).max(axis=1) < 2 * FLOOR_BIN)
+    canvas = np.zeros(shape, np.uint8)
+    polys = [np.round(((t[:, :2] - [x0, y0]) / cell - 0.5) * 16).astype(np.int32) for t in pts[at_floor]]
+    if polys:
+        cv2.fillPoly(canvas, polys, 1, lineType=cv2.LINE_8, shift=4)
+    return ndimage.binary_closing(canvas.astype(bool), structure=np.ones((3, 3)), iterations=2) | canvas.astype(bool)
+
+
+def read_house_regions(path: Path, level: int) -> tuple[Room, ...]:
+    """The rooms of one level of a Matterport3D ``.house`` file: each region's floor polygon (its surfaces'
+    vertices, x and y in the mesh's z-up frame, metres), typed by its label code."""
+    regions: dict[int, tuple[int, str]] = {}
+    surfaces: dict[int, int] = {}
+    vertices: dict[int, list[tuple[float, float]]] = {}
+    try:
+        for line in path.read_text().splitlines():
+            t = line.split()
+            if not t:
+                continue
+            if t[0] == "R":
+                regions[int(t[1])] = (int(t[2]), t[5])
+            elif t[0] == "S":
+                surfaces[int(t[1])] = int(t[2])
+            elif t[0] == "V":
+                vertices.setdefault(int(t[2]), []).append((float(t[4]), float(t[5])))
+    except (ValueError, IndexError, OSError) as exc:
+        raise MeshImportError(f"{path} is not a Matterport3D .house file ({exc})") from None
+    rooms = []
+    for surface, region in sorted(surfaces.items()):
+        if region not in regions or regions[region][0] != level or len(vertices.get(surface, [])) < 3:
+            continue
+        label = regions[region][1]
+        polygon = vertices[surface]
+        if _signed_area(polygon) < 0:
+            polygon = polygon[::-1]
+        rooms.append(Room(id=len(rooms), type=MATTERPORT_REGION_TYPES.get(label, "room"), polygon=tuple(polygon)))
+    return tuple(rooms)
+
+
+def _signed_area(polygon: list[tuple[float, float]]) -> float:
+    p = np.asarray(polygon)
+    return float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))) / 2
+
+
+def free_space_span(free: np.ndarray, cell: float) -> float:
+    """The diagonal (metres) of the bounding box of the largest 4-connected free area."""
+    labels, count = ndimage.label(free)
+    if count == 0:
+        return 0.0
+    largest = np.argmax(np.bincount(labels.ravel())[1:]) + 1
+    rows, cols = np.nonzero(labels == largest)
+    return float(math.hypot(np.ptp(rows) + 1, np.ptp(cols) + 1) * cell)
+
+
+def build_storey_scene(tri: Triangles, name: str, rooms: tuple[Room, ...] | None, source: dict[str, Any]) -> Scene:
+    """A scene of one storey's triangles: colour meshes, rooms (watershed when ``rooms`` is None), ceiling."""
+    from skena_bench.scenes.grid import FLOOR_CLEARANCE, occupancy_slice
+    from skena_bench.sketch.occupancy import OccupancyMap
+
+    meshes = color_meshes(tri)
+    top = float(tri.vertices[:, 2].max())
+    ceiling = min(max(top, 2.0), 6.0)
+    bare = Scene(name=name, meshes=meshes, ceiling_height=ceiling, source=source)
+    cell = _TASK.grid_cell
+    occupied, _, x0, y0 = occupancy_slice(bare, cell, FLOOR_CLEARANCE, _TASK.agent_height)
+    floor = floor_mask(tri, occupied.shape, x0, y0, cell)
+    free = floor & ~occupied
+    radius_cells = int(math.ceil(_TASK.agent_radius / cell))
+    reachable = ndimage.binary_erosion(free, structure=np.ones((3, 3)), iterations=radius_cells)
+    span = free_space_span(reachable, cell)
+    if span < MIN_EPISODE_SPAN:
+        raise MeshImportError(
+            f"{name}: the free floor is too small for any episode: its largest free area, for an agent of radius "
+            f"{_TASK.agent_radius} m, spans {span:.1f} m and an episode needs {MIN_EPISODE_SPAN:.0f} m (free floor "
+            f"{free.sum() * cell * cell:.1f} m^2). Is the scale right (--scale), and is this the right floor?"
+        )
+    if rooms is None:
+        rooms = watershed_rooms(OccupancyMap(free=free, x0=x0, y0=y0, cell=cell), floor, bounds=bare.bounds())
+    return Scene(name=name, meshes=meshes, rooms=rooms, ceiling_height=ceiling, source=source)
+
+
+def watershed_rooms(
+    layout, floor: np.ndarray, min_room_area: float = 2.0, bounds: tuple[float, float, float, float] | None = None
+) -> tuple[Room, ...]:
+    """Rooms that tile the floor: the watershed basins of the free floor (``room_labels``), basins under
+    ``min_room_area`` m^2 given to their neighbours, and every floor cell (under furniture, along walls) given to
+    the nearest basin. The navigability grid keeps only what lies inside some room, so the rooms must cover all
+    the free floor, not only the outline a traced basin would have."""
+    from skena_bench.sketch.region import room_labels
+
+    cell = layout.cell
+    labels = room_labels(layout)
+    sizes = np.bincount(labels.ravel())
+    labels[np.isin(labels, np.nonzero(sizes * cell * cell < min_room_area)[0])] = 0
+    if not labels.any():
+        labels = layout.free.astype(np.int32)
+    nearest = ndimage.distance_transform_edt(labels == 0, return_distances=False, return_indices=True)
+    spread = np.where(floor, labels[nearest[0], nearest[1]], 0)
+    rooms = []
+    for k in np.unique(spread[spread > 0]):
+        mask = ndimage.binary_dilation(spread == k, iterations=1).astype(np.uint8)  # over the shared borders
+        contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+        contour = max(contours, key=cv2.contourArea)
+        poly = cv2.approxPolyDP(contour, epsilon=0.5, closed=True)[:, 0, :]
+        if len(poly) < 3:
+            continue
+        xs, ys = layout.to_world(poly[:, 1], poly[:, 0])
+        if bounds is not None:  # rooms within the geometry's bounds, so the grid's lattice stays the geometry's
+            xs, ys = np.clip(xs, bounds[0], bounds[2]), np.clip(ys, bounds[1], bounds[3])
+        rooms.append(Room(id=len(rooms), type="room", polygon=tuple(zip(xs.tolist(), ys.tolist()))))
+    return tuple(rooms)
+
+
+def import_mesh(path: str | Path, options: ImportOptions | None = None) -> tuple[list[Scene], list[str]]:
+    """The scenes of a mesh file (one per storey, or the one ``options.floor`` names) and notes on what was assumed."""
+    options = options or ImportOptions()
+    options.check()
+    path = Path(path)
+    if not path.is_file():
+        raise MeshImportError(f"no such file {path}")
+    tri = read_triangles(path)
+    up = to_z_up(tri, options.up, path.suffix.lower())
+    tri.vertices = tri.vertices * options.scale
+    extent = np.ptp(tri.vertices, axis=0)
+    if extent[:2].max() > MAX_EXTENT:
+        raise MeshImportError(
+            f"{path} spans {extent[0]:.0f} x {extent[1]:.0f} x {extent[2]:.0f} units: as metres that is no indoor "
+            f"scene. If it is in centimetres pass --scale 0.01, in millimetres --scale 0.001"
+        )
+    floors = find_floors(tri, options.min_floor_area)
+    if not floors:
+        raise MeshImportError(
+            f"{path}: no floor found (no upward-facing surface of {options.min_floor_area} m^2 or more at one height, "
+            f"with z up after --up {up}). Is the up axis right (--up y or --up z), and is the model in metres?"
+        )
+    chosen = range(len(floors)) if options.floor is None else [options.floor]
+    if options.floor is not None and options.floor >= len(floors):
+        raise MeshImportError(f"--floor {options.floor}: {path} has {len(floors)} floor(s), at heights "
+                              f"{', '.join(f'{f:.2f}' for f in floors)} m")  # fmt: skip
+    house = Path(options.house) if options.house else path.with_suffix(".house")
+    notes = list(tri.notes) + [f"{len(floors)} floor(s) at {', '.join(f'{f:.2f}' for f in floors)} m"]
+    digest = sha256_file(path)
+    scenes: list[Scene] = []
+    problems: list[MeshImportError] = []
+    for k in chosen:
+        part = storey(tri, floors, k)
+        name = options.name or path.stem
+        if len(floors) > 1 and (options.name is None or options.floor is None):
+            name = f"{name}-floor{k}"
+        rooms = (read_house_regions(house, k) or None) if house.is_file() else None
+        source = {"importer": "skena-bench", "file": path.name, "sha256": digest, "up": up, "scale": options.scale,
+                  "floor": k, "floor_height": round(floors[k], 6),
+                  "rooms": "house file" if rooms else "watershed"}  # fmt: skip
+        try:
+            scenes.append(build_storey_scene(part, name, rooms, source))
+        except MeshImportError as exc:
+            if options.floor is not None:
+                raise
+            problems.append(exc)
+            notes.append(f"floor {k} skipped: {exc}")
+    if not scenes:
+        raise problems[0]
+    return scenes, notes
+
+
+def mesh_files(paths: list[str | Path]) -> list[Path]:
+    """The mesh files among ``paths``, folders searched (not recursively) for every format, sorted."""
+    out: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            out += sorted(f for f in p.iterdir() if f.suffix.lower() in FORMATS)
+        elif p.exists():
+            out.append(p)
+        else:
+            raise MeshImportError(f"no such file or folder {p}")
+    if not out:
+        raise MeshImportError(f"no mesh files ({', '.join(FORMATS)}) in {', '.join(map(str, paths))}")
+    return out
+
+
+def import_scenes(paths: list[str | Path], out: str | Path, options: ImportOptions | None = None,
+                  log=print) -> list[Path]:  # fmt: skip
+    """Import every mesh file of ``paths`` into ``out`` (``<name>.json.gz`` and ``index.json``); the scene files."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    index_path = out / "index.json"
+    index = json.loads(index_path.read_text()) if index_path.is_file() else {"format": "skena-scenes", "scenes": {}}
+    written = []
+    made: dict[str, Path] = {}
+    for path in mesh_files(paths):
+        scenes, notes = import_mesh(path, options)
+        for note in notes:
+            log(f"{path.name}: {note}")
+        for scene in scenes:
+            if scene.name in made:
+                raise MeshImportError(f"{made[scene.name]} and {path} both give the scene name {scene.name!r}; "
+                                      "import them one at a time with --name")  # fmt: skip
+            made[scene.name] = path
+            file = out / f"{scene.name}.json.gz"
+            scene.save(file)
+            triangles = sum(len(m.faces) for m in scene.meshes)
+            index["scenes"][scene.name] = {"file": file.name, "content_hash": scene.content_hash(),
+                                           "rooms": len(scene.rooms), "triangles": triangles,
+                                           "source": scene.source}  # fmt: skip
+            log(f"{path.name} -> {file} ({triangles:,} triangles, {len(scene.rooms)} rooms from "
+                f"{scene.source['rooms']}, ceiling {scene.ceiling_height:.2f} m)")  # fmt: skip
+            written.append(file)
+    index["scenes"] = dict(sorted(index["scenes"].items()))
+    index_path.write_text(json.dumps(index, indent=1, sort_keys=True) + "\n")
+    return written
