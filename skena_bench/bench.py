@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import platform
@@ -17,6 +18,7 @@ import numpy as np
 import skena_bench
 from skena_bench.core import MOVE_FORWARD, TURN_LEFT, TURN_RIGHT
 from skena_bench.env import SkeNaEnv
+from skena_bench.scenes.types import Mesh, Scene
 
 
 def _cpu_name() -> str:
@@ -30,16 +32,56 @@ def _cpu_name() -> str:
     return platform.processor() or "unknown"
 
 
-def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "tiny") -> dict[str, Any]:
+def dense_mesh_scene(seed: int = 0, min_triangles: int = 100_000) -> Scene:
+    """The procedural apartment ``seed`` as triangle meshes (``mesh_scene``), every mesh subdivided (each triangle
+    into four, trimesh's ``subdivide``) until the meshes hold at least ``min_triangles``: the same surfaces and
+    the same navigable floor, a real geometry load for a renderer."""
+    import trimesh
+
+    from skena_bench.scenes.meshes import mesh_scene
+    from skena_bench.scenes.procedural import generate_apartment
+
+    scene = mesh_scene(generate_apartment(seed))
+    meshes = list(scene.meshes)
+    while sum(len(m.faces) for m in meshes) < min_triangles:
+        meshes = [Mesh(*trimesh.remesh.subdivide(m.vertices, m.faces), color=m.color, label=m.label) for m in meshes]
+    return dataclasses.replace(scene, meshes=tuple(meshes), source={**scene.source, "subdivided_to": min_triangles})
+
+
+def _reset(env: SkeNaEnv, seed: int, scene: Scene | None) -> None:
+    """``env.reset(seed=seed)``: a fresh episode in a procedural scene, or one sampled in ``scene`` when given."""
+    if scene is None:
+        env.reset(seed=seed)
+        return
+    from skena_bench.dataset.sampling import sample_episode
+    from skena_bench.sketch.pipeline import SketchQualityError
+
+    t = env.task
+    grid = scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        episode = sample_episode(scene, grid, rng, episode_id=f"{scene.name}:bench-{int(rng.integers(2**32)):08x}")
+        try:
+            env.reset(seed=seed, options={"episode": episode, "scene": scene})
+            return
+        except SketchQualityError:
+            continue
+    raise RuntimeError(f"20 episodes in a row in scene {scene.name!r} could not be sketched")
+
+
+def bench_resolution(
+    resolution: int, steps: int, seed: int, renderer: str = "tiny", scene: Scene | None = None
+) -> dict[str, Any]:
     """Env steps/s (random moves, resets excluded) and the raw renderer's frames/s at the same poses.
 
     Each env step is timed, then the raw render of the pose it reached, so both
     measurements see the same machine load; the second render of a pose finds warm
-    caches, which if anything overstates the env overhead.
+    caches, which if anything overstates the env overhead. Episodes lie in the 60 seen
+    procedural scenes, or all in ``scene`` when given (its world is built once, before the timing).
     """
     env = SkeNaEnv(resolution=resolution, renderer=renderer)
     rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
+    _reset(env, seed, scene)
     assert env.renderer is not None
     env.renderer.render_raw(*env.position, env.yaw)  # compile / warm up outside the timing
     step_time = render_time = 0.0
@@ -53,13 +95,14 @@ def bench_resolution(resolution: int, steps: int, seed: int, renderer: str = "ti
         step_time += t1 - t0
         render_time += t2 - t1
         if terminated or truncated:
-            env.reset(seed=int(rng.integers(2**31)))
+            _reset(env, int(rng.integers(2**31)), scene)
     env.close()
     env_sps = steps / step_time
     render_fps = steps / render_time
     return {
         "resolution": resolution,
         "renderer": renderer,
+        **({"scene": scene.name} if scene is not None else {}),
         "steps": steps,
         "env_steps_per_s": env_sps,
         "raw_render_fps": render_fps,
@@ -208,15 +251,21 @@ def run_benchmark(
     workers: tuple[int, ...] = (1, 2),
     agreement_scenes: int = 20,
     reset_episodes: int = 60,
+    mesh_triangles: int | None = None,
 ) -> dict[str, Any]:
-    """The whole report: renderers x resolutions, resets, runner scaling over workers, memory, renderer agreement."""
-    rows = [bench_resolution(r, steps, seed, name) for name in renderers for r in resolutions]
+    """The whole report: renderers x resolutions, resets, runner scaling over workers, memory, renderer agreement.
+
+    ``mesh_triangles``: time the renderers on ``dense_mesh_scene(0, mesh_triangles)`` instead of the procedural
+    box scenes (the other measurements keep theirs)."""
+    scene = dense_mesh_scene(0, mesh_triangles) if mesh_triangles else None
+    rows = [bench_resolution(r, steps, seed, name, scene) for name in renderers for r in resolutions]
     resets = bench_resets(reset_episodes, "fast" if "fast" in renderers else renderers[0]) if reset_episodes else None
     scaling = bench_workers(worker_episodes, workers, renderers[0]) if worker_episodes else []
     agreement = renderer_agreement(agreement_scenes) if agreement_scenes and "fast" in renderers else None
     return {
         "skena_bench_version": skena_bench.__version__,
         "machine": {"cpu": _cpu_name(), "cores": os.cpu_count(), "python": platform.python_version()},
+        "scene": None if scene is None else {"name": scene.name, "triangles": sum(len(m.faces) for m in scene.meshes)},
         "rows": rows,
         "resets": resets,
         "workers": scaling,
@@ -225,11 +274,20 @@ def run_benchmark(
     }
 
 
+def _scene_line(scene: dict[str, Any] | None) -> list[str]:
+    """The line naming the scene the renderers were timed on, when it was not the procedural box scenes."""
+    if not scene:
+        return []
+    return [f"renderers timed on {scene['name']} as triangle meshes, {scene['triangles']:,} triangles "
+            "(plus the floor and ceiling slabs every renderer draws)"]  # fmt: skip
+
+
 def format_report(report: dict[str, Any]) -> str:
     """The report as Markdown tables."""
     m = report["machine"]
     lines = [
         f"machine: {m['cpu']}, {m['cores']} cores, Python {m['python']}",
+        *_scene_line(report.get("scene")),
         "",
         "| renderer | resolution | env steps/s (one process) | raw render frames/s | env overhead |",
         "|---|---|---|---|---|",

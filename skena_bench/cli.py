@@ -82,6 +82,7 @@ def _bench(args: argparse.Namespace) -> int:
         worker_episodes=args.worker_episodes,
         agreement_scenes=args.agreement_scenes,
         reset_episodes=args.reset_episodes,
+        mesh_triangles=args.mesh_scene,
     )
     print(format_report(report))
     if args.out:
@@ -301,6 +302,10 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--worker-episodes", type=int, default=400, help="episodes per runner scaling run (0: skip)")
     b.add_argument("--reset-episodes", type=int, default=60, help="episodes per reset timing (0: skip)")
     b.add_argument("--agreement-scenes", type=int, default=20, help="scenes for the fast-vs-tiny check (0: skip)")
+    b.add_argument("--mesh-scene", type=int, nargs="?", const=100_000, metavar="TRIANGLES",
+                   help="time the renderers on procedural apartment 0 as triangle meshes, subdivided to at least "
+                   "TRIANGLES triangles (default 100000), instead of the box scenes; renderers that draw boxes "
+                   "only (fast) refuse it")  # fmt: skip
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)
 

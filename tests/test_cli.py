@@ -96,7 +96,7 @@ def test_bench_command_passes_its_options_and_writes_the_report(tmp_path, capsys
             "--agreement-scenes", "0", "--reset-episodes", "5", "--out", str(out)]  # fmt: skip
     assert main(args) == 0
     assert calls == [{"resolutions": (32, 64), "steps": 10, "seed": 0, "renderers": ("fast",), "worker_episodes": 0,
-                      "agreement_scenes": 0, "reset_episodes": 5}]  # fmt: skip
+                      "agreement_scenes": 0, "reset_episodes": 5, "mesh_triangles": None}]  # fmt: skip
     assert format_report(bench_report()) in capsys.readouterr().out
     assert json.loads(out.read_text()) == bench_report()
 

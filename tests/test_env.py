@@ -156,7 +156,7 @@ def test_render_shows_the_layout_the_path_and_the_markers(two_rooms):
 def test_renderer_registry_names_and_unknown_names():
     from skena_bench.sim.renderer import RENDERER_NAMES
 
-    assert RENDERER_NAMES == ("tiny", "egl", "fast")
+    assert RENDERER_NAMES == ("tiny", "egl", "fast", "embree")
     with pytest.raises(
         ValueError, match=r"unknown renderer 'fats'\. Did you mean 'fast'\? Choose one of tiny, egl, fast"
     ):

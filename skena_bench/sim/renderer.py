@@ -96,6 +96,7 @@ RENDERERS: dict[str, RendererSpec] = {
     "tiny": RendererSpec("skena_bench.sim.camera:TinyCamera", "PyBullet CPU, the reference"),
     "egl": RendererSpec("skena_bench.sim.camera:EGLCamera", "PyBullet GPU"),
     "fast": RendererSpec("skena_bench.sim.fast_render:FastDepthCamera", "column ray caster, depth only"),
+    "embree": RendererSpec("skena_bench.sim.embree_render:EmbreeCamera", "Embree CPU ray caster, any scene, RGB-D"),
 }
 """Renderer name -> where its class lives."""
 RENDERER_NAMES = tuple(RENDERERS)
