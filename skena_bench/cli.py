@@ -17,12 +17,14 @@ from skena_bench.metrics import format_table
 from skena_bench.sim.renderer import RENDERER_NAMES, renderer_help
 
 EXAMPLES = {
-    "eval": "example: skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --workers 2",
+    "eval": "example: skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --workers 2 "
+    "(on a Ray cluster: --backend ray --address auto --workers 64)",
     "validate": "example: skena-bench validate results/oracle_val_unseen_high.json",
     "leaderboard": "example: skena-bench leaderboard leaderboard/results --out leaderboard",
     "ls agents": "example: skena-bench ls agents",
     "bench": "example: skena-bench bench --steps 300 --renderers tiny fast",
-    "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2",
+    "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2 "
+    "(on a Ray cluster: --backend ray --address auto)",
     "dataset stats": "example: skena-bench dataset stats --figure stats.png",
     "dataset verify": "example: skena-bench dataset verify --data my-sor --deep",
     "ls splits": "example: skena-bench ls splits",
@@ -107,6 +109,8 @@ def _dataset_build(args: argparse.Namespace) -> int:
         materialise_train=args.train_episodes,
         workers=args.workers,
         overwrite=args.overwrite,
+        backend=args.backend,
+        address=args.address,
     )
     print(f"wrote {manifest}")
     from skena_bench.core import sha256_file
@@ -319,7 +323,13 @@ def build_parser() -> argparse.ArgumentParser:
     db.add_argument("--train-episodes", type=int, default=0, help="materialise this many train episodes")
     db.add_argument("--val-episodes", type=int, default=400, help="episodes per val split")
     db.add_argument("--seed", type=int, default=0, help="root seed of every episode draw")
-    db.add_argument("--workers", type=int, default=1, help="worker processes")
+    db.add_argument("--workers", type=int, help="worker processes (local, default 1) or Ray tasks submitted at a time "
+                    "(ray, default: twice the cluster's CPUs)")  # fmt: skip
+    db.add_argument("--backend", choices=["local", "ray"], default="local",
+                    help="local (processes on this machine) or ray (every val episode and scene a Ray task, here or "
+                    "on a cluster; needs pip install skena-bench[ray]); the same dataset either way")  # fmt: skip
+    db.add_argument("--address", help="with --backend ray: the cluster, auto or HOST:PORT of its head "
+                    "(default: a Ray local to this build)")  # fmt: skip
     db.add_argument("--overwrite", action="store_true", help="replace a dataset already in --out")
     db.set_defaults(func=_dataset_build)
     ds = dsub.add_parser("stats", help="scenes, episodes, distances, rooms, strokes", epilog=EXAMPLES["dataset stats"])

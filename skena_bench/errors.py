@@ -27,6 +27,14 @@ class RunError(UserError, RuntimeError):
     """An evaluation run cannot start or had to stop; the message says what to do."""
 
 
+class MissingExtra(UserError, ModuleNotFoundError):
+    """An optional dependency is not installed; the message names the extra that brings it."""
+
+
+class ClusterUnreachable(UserError, ConnectionError):
+    """A Ray cluster that was asked for cannot be reached or started."""
+
+
 class RunInterrupted(RunError):
     """The user interrupted the run (Ctrl-C); finished episodes are kept for ``--resume``."""
 

@@ -10,7 +10,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "skena_bench"
 
 LAYERS = [
-    {"__init__", "errors", "config", "core", "metrics", "plotting"},
+    {"__init__", "errors", "config", "core", "metrics", "plotting", "cluster"},
     {"scenes"},
     {"nav", "sim"},
     {"sketch"},
@@ -136,3 +136,29 @@ def test_the_checks_see_a_circle_and_an_upward_import():
     assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
     assert layer_of("scenes.types") < layer_of("env") < layer_of("eval.runner")
     assert ("dataset.store", "Dataset") in imports_of(PACKAGE / "eval" / "runner.py")
+
+
+OPTIONAL = {"ray": {"cluster"}}
+"""Third-party packages of an optional extra -> the only skena_bench modules that may import them."""
+
+
+def third_party_imports(path: Path) -> set[str]:
+    """Top-level names of the modules the file imports, anywhere in it (also inside functions)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            found |= {a.name.partition(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and not node.level and node.module:
+            found.add(node.module.partition(".")[0])
+    return found
+
+
+def test_an_optional_extra_is_imported_by_its_one_module_only():
+    stray = [
+        f"skena_bench.{module_name(p)} imports {name}, which only skena_bench.{'/'.join(sorted(allowed))} may import"
+        for p in sorted(PACKAGE.rglob("*.py"))
+        for name, allowed in OPTIONAL.items()
+        if name in third_party_imports(p) and module_name(p) not in allowed
+    ]
+    assert not stray, "\n".join(stray)
+    assert "ray" in third_party_imports(PACKAGE / "cluster.py")

@@ -1,22 +1,27 @@
 """Building SoR-procedural: scenes from seeds, episodes, both sketch styles, checksums.
 
 Every episode is a pure function of (dataset seed, split group, index), so a build
-is reproducible byte for byte and can be spread over worker processes.
+is reproducible byte for byte and can be spread over worker processes, or over a Ray
+cluster (``backend="ray"``: every val episode and every scene a Ray task), with the
+same files and checksums.
 """
 
 from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import shutil
 from collections import Counter
 from collections.abc import Iterator
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import cv2
 from tqdm import tqdm
 
+from skena_bench.cluster import ordered_map, ray_session
 from skena_bench.config import TASK_VERSION
 from skena_bench.core import Episode, SketchStyle, sha256_file
 from skena_bench.dataset.generate import DatasetConfig, episode_draws, generate_episode
@@ -29,6 +34,7 @@ from skena_bench.dataset.manifest import (
     SplitEntry,
     dataset_hash,
 )
+from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, Sketch, SketchQualityError, draw_sketch, stages
 
@@ -61,6 +67,10 @@ def _val_worker(args: tuple[DatasetConfig, str, int]) -> tuple[int, dict[str, An
     return index, episode.to_dict(), {k: _sketch_payload(v) for k, v in sketches.items()}, counts
 
 
+def _train_worker(args: tuple[DatasetConfig, str, int]) -> dict[str, Any]:
+    return generate_episode(*args).to_dict()
+
+
 def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
     ok, png = cv2.imencode(".png", cv2.cvtColor(sketch.image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 9])
     assert ok
@@ -75,9 +85,27 @@ def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
     }
 
 
-def _ordered(tasks: list, worker, workers: int, desc: str, progress: bool) -> Iterator:
+def _scene_worker(args: tuple[int, str]) -> tuple[str, SceneEntry]:
+    seed, group = args
+    scene = cached_apartment(seed)
+    entry = SceneEntry(
+        seed=seed,
+        group=group,
+        content_hash=scene.content_hash(),
+        rooms=len(scene.rooms),
+        floor_area=round(scene.floor_area, 2),
+    )
+    return scene.name, entry
+
+
+def _ordered(tasks: list, worker, workers: int, desc: str, progress: bool, ray: ModuleType | None = None) -> Iterator:
+    """``worker(t)`` for each task, in order: here (one worker), in a pool of processes, or as Ray tasks."""
     bar = tqdm(total=len(tasks), desc=desc, unit="ep", disable=not progress)
-    if workers <= 1:
+    if ray is not None:
+        for result in ordered_map(ray, worker, tasks, in_flight=workers):
+            yield result
+            bar.update()
+    elif workers <= 1:
         for t in tasks:
             yield worker(t)
             bar.update()
@@ -99,15 +127,35 @@ def build_dataset(
     out: str | Path,
     config: DatasetConfig | None = None,
     materialise_train: int = 0,
-    workers: int = 1,
+    workers: int | None = 1,
     progress: bool = True,
     overwrite: bool = False,
+    backend: str = "local",
+    address: str | None = None,
 ) -> Path:
-    """Build the dataset into ``out``: manifest, episode lists, sketch PNGs; returns the manifest path."""
-    cfg = config or DatasetConfig()
+    """Build the dataset into ``out``: manifest, episode lists, sketch PNGs; returns the manifest path.
+
+    ``backend`` ``local``: ``workers`` processes on this machine (None: 1). ``ray``: every val episode and scene a
+    Ray task, ``workers`` of them submitted at a time (None: twice the cluster's CPUs), on the cluster at
+    ``address`` (see ``skena_bench.cluster.ray_session``; None: a Ray local to this build). The same files either way.
+    """
+    if backend not in ("local", "ray"):
+        raise InvalidArgument(f"unknown backend {backend!r}; choose local or ray")
+    if address is not None and backend != "ray":
+        raise InvalidArgument(f"--address {address}: a Ray cluster's address is for --backend ray")
     out = Path(out)
     if (out / MANIFEST).exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a dataset; pass overwrite=True (--overwrite) to replace it")
+    if backend == "local":
+        return _build(out, config or DatasetConfig(), materialise_train, workers or 1, progress, None)
+    with ray_session(address, workers or os.cpu_count() or 1, "dataset build --backend ray") as ray:
+        in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
+        return _build(out, config or DatasetConfig(), materialise_train, in_flight, progress, ray)
+
+
+def _build(
+    out: Path, cfg: DatasetConfig, materialise_train: int, workers: int, progress: bool, ray: ModuleType | None
+) -> Path:
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
@@ -121,7 +169,7 @@ def build_dataset(
         records = []
         for style in SketchStyle:
             (tmp / "sketches" / f"{group}_{style.value}").mkdir(parents=True)
-        for index, ep, sketches, c in _ordered(tasks, _val_worker, workers, group, progress):
+        for index, ep, sketches, c in _ordered(tasks, _val_worker, workers, group, progress, ray):
             counts.update(c)
             ep["info"]["sketches"] = {}
             for style, payload in sketches.items():
@@ -139,8 +187,8 @@ def build_dataset(
                 episodes=len(records), style=style.value, scenes=len(cfg.scene_seeds(group))
             )
     if materialise_train:
-        eps = [e.to_dict() for e in tqdm(train_episodes(cfg, materialise_train), total=materialise_train,
-                                         desc="train", unit="ep", disable=not progress)]  # fmt: skip
+        tasks = [(cfg, "train", i) for i in range(materialise_train)]
+        eps = list(_ordered(tasks, _train_worker, workers, "train", progress, ray))
         rel = "episodes/train.json"
         (tmp / rel).write_text(json.dumps(eps, indent=1, sort_keys=True) + "\n")
         files[rel] = sha256_file(tmp / rel)
@@ -152,17 +200,10 @@ def build_dataset(
         materialised=bool(materialise_train),
     )
     splits = {"train": train, **splits}
-    scenes = {}
-    for group, seeds in (("seen", cfg.seen_scenes), ("unseen", cfg.unseen_scenes)):
-        for seed in seeds:
-            scene = cached_apartment(seed)
-            scenes[scene.name] = SceneEntry(
-                seed=seed,
-                group=group,
-                content_hash=scene.content_hash(),
-                rooms=len(scene.rooms),
-                floor_area=round(scene.floor_area, 2),
-            )
+    scene_tasks = [(seed, group) for group, seeds in (("seen", cfg.seen_scenes), ("unseen", cfg.unseen_scenes))
+                   for seed in seeds]  # fmt: skip
+    # here one by one for a local build (cheap, and the episodes' workers have gone), as tasks on Ray
+    scenes = dict(_ordered(scene_tasks, _scene_worker, workers if ray else 1, "scenes", False, ray))
     manifest = Manifest(
         name=DATASET_NAME,
         version=DATASET_VERSION,

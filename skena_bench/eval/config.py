@@ -63,7 +63,11 @@ class EvalConfig:
     shown the sketch of another episode of the same split (a fixed derangement, see ``env.sketch_derangement``).
     The results file records it, and the leaderboard lists such runs apart as controls, never ranked."""
     backend: str = "local"
-    """Where the episodes are played: local (worker processes on this machine)."""
+    """Where the episodes are played: local (worker processes on this machine) or ray (one Ray task per worker's
+    quota, on this machine or a cluster; needs pip install skena-bench[ray]). The results are the same."""
+    address: str | None = None
+    """With --backend ray: the cluster to run on, auto (the one ray start started on this machine, or RAY_ADDRESS)
+    or HOST:PORT of its head (unset: a Ray local to this run, with --workers CPUs)."""
 
     def results_path(self) -> Path:
         """Where the results file goes (a sketch-shuffle control's default name ends in ``_sketch-shuffle``)."""
@@ -110,6 +114,10 @@ class EvalConfig:
         if self.renderer not in RENDERERS:
             raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
         check_backend(self.backend)
+        if self.address is not None and self.backend != "ray":
+            raise RunError(
+                f"--address {self.address}: a Ray cluster's address is for --backend ray; add it or leave --address out"
+            )
         for name in ("step_timeout", "episode_timeout"):
             value = getattr(self, name)
             if value is not None and not value >= 0:

@@ -32,7 +32,7 @@ from skena_bench.agents import AgentInfo, make_agent
 from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import RunError, RunInterrupted, UserError
-from skena_bench.eval.backends import make_backend
+from skena_bench.eval.backends import Backend, make_backend
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.schema import (
     SCHEMA_VERSION,
@@ -161,6 +161,7 @@ def _resume_mismatch(found: dict[str, Any], expected: dict[str, Any]) -> str:
 def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Path]:
     """Evaluate; (results, path). Raises RunError when the run cannot start or stopped early."""
     config.check()
+    backend = make_backend(config.backend)  # a backend's missing dependency fails here, before any work
     dataset = Dataset(config.data)
     view = dataset.split(config.split)
     total = len(view)
@@ -207,7 +208,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         started = header["start_time"] if header else datetime.now(timezone.utc).isoformat()
         if header is None:
             append_line(side, {"header": identity, "start_time": started})
-        records = _play(config, view, n, done, side, agent_info, progress)
+        records = _play(config, backend, view, n, done, side, agent_info, progress)
         results = ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
@@ -250,7 +251,14 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
 
 
 def _play(
-    config: EvalConfig, view, n: int, done: list[EpisodeRecord], side: Path, agent_info: AgentInfo, progress: bool
+    config: EvalConfig,
+    backend: Backend,
+    view,
+    n: int,
+    done: list[EpisodeRecord],
+    side: Path,
+    agent_info: AgentInfo,
+    progress: bool,
 ) -> list[EpisodeRecord]:
     """Play the split's first ``n`` episodes not yet in the sidecar (``done``); every record, in split order."""
     done = [r for r in done if r["index"] < n]
@@ -277,7 +285,7 @@ def _play(
     scene_of = {i: view.episodes[i].scene_id for i in pending}
     quotas = quotas_by_scene(pending, scene_of, config.workers)
     try:
-        make_backend(config.backend).run(config, quotas, side, view.episodes, on_record)
+        backend.run(config, quotas, side, view.episodes, on_record)
     except KeyboardInterrupt:
         raise RunInterrupted(
             f"interrupted; {len(records)} finished episodes are kept in {side}; rerun with --resume to go on"

@@ -10,7 +10,9 @@ episodes in one quota) and plays them with the one episode function of
   (``WorkerDied: ...`` / ``Timeout: ...``) and the run goes on;
 - a failure outside any episode (the env or the agent cannot be built) raises ``RunError``.
 
-Adding a backend is one module with a class that has ``run`` and one line in ``BACKENDS``.
+Adding a backend is one module with a class that has ``run`` and one line in ``BACKENDS``; a
+backend that needs an optional dependency checks for it when it is made (``make_backend``), which the
+runner does before it writes anything.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 
 BACKENDS: dict[str, str] = {
     "local": "skena_bench.eval.backends.local:LocalBackend",
+    "ray": "skena_bench.eval.backends.ray:RayBackend",
 }
 """Backend name -> ``module:Class``, imported only when the backend is used."""
 

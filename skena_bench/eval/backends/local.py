@@ -9,8 +9,8 @@ import signal
 import sys
 import time
 import traceback
-from collections.abc import Callable, Sequence
-from contextlib import suppress
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import closing, suppress
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -89,7 +89,19 @@ class LocalBackend:
         on_record: Callable[[dict[str, Any]], None],
     ) -> None:
         """Play ``quotas``, one worker process each (the contract of ``skena_bench.eval.backends``)."""
-        self.config, self.side, self.episodes, self.on_record = config, sidecar, episodes, on_record
+        with closing(self.play(config, quotas, sidecar, episodes)) as records:
+            for record in records:
+                on_record(record)
+
+    def play(
+        self, config: EvalConfig, quotas: list[list[int]], sidecar: Path, episodes: Sequence[Any] | Mapping[int, Any]
+    ) -> Iterator[dict[str, Any]]:
+        """Play ``quotas`` as ``run`` does, yielding each record once it is in ``sidecar``.
+
+        ``episodes[i]`` is split episode ``i`` (a mapping holding only the quotas' episodes will do). Closing the
+        generator early stops the workers.
+        """
+        self.config, self.side, self.episodes = config, sidecar, episodes
         self.task = TaskConfig()
         ctx = mp.get_context("spawn")
         self._ctx, self._fatal = ctx, ctx.Queue()
@@ -97,14 +109,14 @@ class LocalBackend:
         finished: set[int] = set()
         workers = [self._start(_Worker(q)) for q in quotas if q]
 
-        def collect() -> None:
+        def collect() -> Iterator[dict[str, Any]]:
             for record in tail.read():
                 finished.add(record["index"])
-                self.on_record(record)
+                yield record
 
         try:
             while workers:
-                collect()
+                yield from collect()
                 for w in list(workers):
                     w.quota = [i for i in w.quota if i not in finished]
                     overdue = self._overdue(w)
@@ -113,7 +125,7 @@ class LocalBackend:
                     if overdue is not None:
                         w.process.kill()
                     w.process.join()
-                    collect()  # what it finished just before it ended
+                    yield from collect()  # what it finished just before it ended
                     w.quota = [i for i in w.quota if i not in finished]
                     if w.process.exitcode == FATAL_EXIT:
                         raise RunError(f"a worker failed outside an episode:\n{self._fatal_message()}")
@@ -124,7 +136,7 @@ class LocalBackend:
                     else:
                         workers.remove(w)
                 time.sleep(self.poll)
-            collect()  # the records this process wrote for the last workers' aborted episodes
+            yield from collect()  # the records this process wrote for the last workers' aborted episodes
         finally:
             for w in workers:
                 if w.process.is_alive():
