@@ -32,6 +32,8 @@ EXAMPLES = {
     "sketch import": "example: skena-bench sketch import --split val_seen_high --episode val_seen-00003 drawing.png",
     "demos collect": "example: skena-bench demos collect --split train --episodes 2000 --workers 2 --out demos/train",
     "demos verify": "example: skena-bench demos verify demos/train",
+    "scenes import": "example: skena-bench scenes import mp3d/17DRP5sb8fy/17DRP5sb8fy.glb --out my-scenes "
+    "(an .obj in centimetres, z up: --up z --scale 0.01)",
 }
 
 
@@ -102,7 +104,16 @@ def _dataset_build(args: argparse.Namespace) -> int:
     from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION
 
     extra = {"seed": args.seed, "val_episodes": args.val_episodes}
-    config = DatasetConfig.with_scene_count(args.scenes, **extra) if args.scenes else DatasetConfig(**extra)
+    if args.scene_dir:
+        from skena_bench.dataset.build import imported_scene_files
+
+        if args.scenes:
+            raise InvalidArgument("--scenes counts procedural scenes; with --scene-dir every imported scene is used")
+        config = DatasetConfig.imported(len(imported_scene_files(args.scene_dir)), **extra)
+    elif args.scenes:
+        config = DatasetConfig.with_scene_count(args.scenes, **extra)
+    else:
+        config = DatasetConfig(**extra)
     manifest = build_dataset(
         args.out or f"{DATASET_NAME}-v{DATASET_VERSION}",
         config,
@@ -111,6 +122,7 @@ def _dataset_build(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         backend=args.backend,
         address=args.address,
+        scene_dir=args.scene_dir,
     )
     print(f"wrote {manifest}")
     from skena_bench.core import sha256_file
@@ -273,6 +285,17 @@ def _demos_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scenes_import(args: argparse.Namespace) -> int:
+    from skena_bench.dataset.import_config import ImportOptions
+    from skena_bench.dataset.scene_import import import_scenes
+
+    options = ImportOptions(**{f.name: getattr(args, f.name) for f in dataclasses.fields(ImportOptions)})
+    written = import_scenes(args.paths, args.out, options)
+    print(f"wrote {len(written)} scene(s) and {args.out}/index.json; build episodes on them with "
+          f"`skena-bench dataset build --scene-dir {args.out} --out DATA`")  # fmt: skip
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser, one subcommand per job."""
     parser = argparse.ArgumentParser(prog="skena-bench", description="Sketch-map navigation benchmark.")
@@ -320,6 +343,8 @@ def build_parser() -> argparse.ArgumentParser:
                          epilog=EXAMPLES["dataset build"])  # fmt: skip
     db.add_argument("--out", help="output directory (default: sor-procedural-v<dataset version>)")
     db.add_argument("--scenes", type=int, help="total scenes, split 60:11 seen:unseen (default: 60 + 11)")
+    db.add_argument("--scene-dir", help="build on the imported scenes of this folder (`skena-bench scenes import`) "
+                    "instead of procedural ones; all of them, split 60:11 by name")  # fmt: skip
     db.add_argument("--train-episodes", type=int, default=0, help="materialise this many train episodes")
     db.add_argument("--val-episodes", type=int, default=400, help="episodes per val split")
     db.add_argument("--seed", type=int, default=0, help="root seed of every episode draw")
@@ -386,6 +411,17 @@ def build_parser() -> argparse.ArgumentParser:
                             epilog=EXAMPLES["demos verify"])  # fmt: skip
     dver.add_argument("dir", help="the collection directory (its --out)")
     dver.set_defaults(func=_demos_verify)
+
+    sc = sub.add_parser("scenes", help="turn mesh files (a scan, a CAD model) into skena-bench scenes")
+    scsub = sc.add_subparsers(dest="action", required=True)
+    si = scsub.add_parser("import", help="import .glb/.gltf/.obj/.ply files (or folders of them), one scene per floor",
+                          epilog=EXAMPLES["scenes import"])  # fmt: skip
+    from skena_bench.dataset.import_config import ImportOptions
+
+    si.add_argument("paths", nargs="+", help="mesh files, or folders holding them")
+    si.add_argument("--out", required=True, help="folder for the scene files and their index.json")
+    add_dataclass_options(si, ImportOptions, up={"choices": ["auto", "y", "z"]})
+    si.set_defaults(func=_scenes_import)
     return parser
 
 

@@ -175,3 +175,56 @@ def test_bad_files_get_clear_errors(tmp_path, capsys):
     assert "cannot be read" in capsys.readouterr().err
     with pytest.raises(MeshImportError, match="no mesh files"):
         import_scenes([tmp_path / "o"], tmp_path / "o2")
+
+
+# -- a dataset over imported scenes ----------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def imported_dataset(tmp_path_factory):
+    """Two procedural apartments exported to .glb, imported, and built into a dataset of 2 episodes per val split."""
+    root = tmp_path_factory.mktemp("imported")
+    for seed in (3, 20):
+        export_scene(generate_apartment(seed), root / f"flat{seed}.glb", up="y")
+    assert main(["scenes", "import", str(root), "--out", str(root / "scenes")]) == 0
+    data = root / "data"
+    args = ["dataset", "build", "--scene-dir", str(root / "scenes"), "--out", str(data), "--val-episodes", "2"]
+    assert main(args) == 0
+    return data
+
+
+def test_a_dataset_builds_on_imported_scenes_and_the_oracle_solves_its_episodes(imported_dataset, tmp_path):
+    from skena_bench.dataset.store import Dataset
+    from tests.conftest import evaluate
+
+    dataset = Dataset(imported_dataset)
+    assert dataset.version == "sor-imported-v2"
+    entries = dataset.manifest.scenes
+    assert {e.group for e in entries.values()} == {"seen", "unseen"}
+    assert all(e.file == f"scenes/{name}.json.gz" and e.file in dataset.manifest.files for name, e in entries.items())
+    assert set(dataset.manifest.files) <= set(dataset.verify())  # every file, scene files too, matches its sha256
+    for split in ("val_seen_low", "val_unseen_high"):
+        [episode, *_] = dataset.split(split).episodes
+        assert dataset.scene(episode.scene_id).meshes and dataset.split(split).sketch_image(episode).shape[2] == 3
+    results = evaluate(tmp_path, agent="oracle", data=str(imported_dataset), split="val_unseen_high")
+    assert results["aggregates"]["success"]["mean"] == 100.0 and results["dataset"]["name"] == "sor-imported"
+
+
+def test_a_changed_scene_file_and_a_folder_of_one_scene_are_refused(imported_dataset, tmp_path, capsys):
+    import shutil
+
+    from skena_bench.dataset.store import Dataset, DatasetError
+
+    copy = tmp_path / "copy"
+    shutil.copytree(imported_dataset, copy)
+    name = sorted(Dataset(copy).manifest.scenes)[0]
+    other = generate_apartment(5)
+    [imported], _ = import_mesh(export_scene(other, tmp_path / "other.glb", up="y"))
+    imported.save(copy / "scenes" / f"{name}.json.gz")
+    with pytest.raises(DatasetError, match="restore it or rebuild"):
+        Dataset(copy).scene(name)
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    imported.save(lonely / "one.json.gz")
+    assert main(["dataset", "build", "--scene-dir", str(lonely), "--out", str(tmp_path / "d")]) == 2
+    assert "at least 2 scenes" in capsys.readouterr().err

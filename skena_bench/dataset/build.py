@@ -8,12 +8,13 @@ same files and checksums.
 
 from __future__ import annotations
 
+import functools
 import json
 import multiprocessing as mp
 import os
 import shutil
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -36,16 +37,46 @@ from skena_bench.dataset.manifest import (
 )
 from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
+from skena_bench.scenes.types import Scene
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, Sketch, SketchQualityError, draw_sketch, stages
+
+SCENES = "scenes"
+"""Folder of a dataset built on imported scenes that holds their scene files."""
+IMPORTED_DATASET_NAME = "sor-imported"
+"""The name of a dataset built on imported scenes (``skena-bench dataset build --scene-dir``)."""
+
+
+def imported_scene_files(scene_dir: str | Path) -> list[Path]:
+    """The scene files of a folder written by ``skena-bench scenes import``, in build order (sorted by name): scene
+    number k of an imported build (its "seed") is the k-th."""
+    files = sorted(Path(scene_dir).glob("*.json.gz"))
+    if not files:
+        raise InvalidArgument(f"--scene-dir {scene_dir} holds no scene files (*.json.gz); make them with "
+                              "`skena-bench scenes import MESH... --out DIR`")  # fmt: skip
+    return files
+
+
+@functools.lru_cache(maxsize=8)
+def _imported_scene(scene_dir: str, number: int) -> Scene:
+    return Scene.load(imported_scene_files(scene_dir)[number])
+
+
+def scene_source(scene_dir: str | None) -> Callable[[int], Scene]:
+    """Scene number (seed) -> scene: the procedural generator, or the imported scenes of ``scene_dir``."""
+    return cached_apartment if scene_dir is None else functools.partial(_imported_scene, str(scene_dir))
 
 
 def make_episode(
-    config: DatasetConfig, group: str, index: int, counts: Counter | None = None
+    config: DatasetConfig,
+    group: str,
+    index: int,
+    counts: Counter | None = None,
+    scene_of: Callable[[int], Scene] = cached_apartment,
 ) -> tuple[Episode, dict[str, Sketch]]:
     """Val episode ``index`` of ``group`` and its sketch in each style, redrawn while a sketch fails the checks."""
-    scene = cached_apartment(config.scene_seed(group, index))
+    scene = scene_of(config.scene_seed(group, index))
     counts = counts if counts is not None else Counter()
-    for episode in episode_draws(config, group, index, counts):
+    for episode in episode_draws(config, group, index, counts, scene_of=scene_of):
         sketches = {}
         try:
             st = stages(scene, episode, config.sketch)
@@ -60,15 +91,18 @@ def make_episode(
     raise AssertionError("episode_draws raises when its draws run out")
 
 
-def _val_worker(args: tuple[DatasetConfig, str, int]) -> tuple[int, dict[str, Any], dict[str, Any], Counter]:
-    config, group, index = args
+def _val_worker(
+    args: tuple[DatasetConfig, str, int, str | None],
+) -> tuple[int, dict[str, Any], dict[str, Any], Counter]:
+    config, group, index, scene_dir = args
     counts: Counter = Counter()
-    episode, sketches = make_episode(config, group, index, counts)
+    episode, sketches = make_episode(config, group, index, counts, scene_source(scene_dir))
     return index, episode.to_dict(), {k: _sketch_payload(v) for k, v in sketches.items()}, counts
 
 
-def _train_worker(args: tuple[DatasetConfig, str, int]) -> dict[str, Any]:
-    return generate_episode(*args).to_dict()
+def _train_worker(args: tuple[DatasetConfig, str, int, str | None]) -> dict[str, Any]:
+    config, group, index, scene_dir = args
+    return generate_episode(config, group, index, scene_of=scene_source(scene_dir)).to_dict()
 
 
 def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
@@ -85,15 +119,16 @@ def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
     }
 
 
-def _scene_worker(args: tuple[int, str]) -> tuple[str, SceneEntry]:
-    seed, group = args
-    scene = cached_apartment(seed)
+def _scene_worker(args: tuple[int, str, str | None]) -> tuple[str, SceneEntry]:
+    seed, group, scene_dir = args
+    scene = scene_source(scene_dir)(seed)
     entry = SceneEntry(
         seed=seed,
         group=group,
         content_hash=scene.content_hash(),
         rooms=len(scene.rooms),
         floor_area=round(scene.floor_area, 2),
+        file=None if scene_dir is None else f"{SCENES}/{imported_scene_files(scene_dir)[seed].name}",
     )
     return scene.name, entry
 
@@ -132,8 +167,15 @@ def build_dataset(
     overwrite: bool = False,
     backend: str = "local",
     address: str | None = None,
+    scene_dir: str | Path | None = None,
 ) -> Path:
     """Build the dataset into ``out``: manifest, episode lists, sketch PNGs; returns the manifest path.
+
+    ``scene_dir``: build on the imported scenes of that folder (``skena-bench scenes import``) instead of
+    procedural ones; ``config``'s scene numbers then index its scene files sorted by name
+    (``DatasetConfig.imported``), and the scene files are stored in the dataset (``scenes/``, checksummed). The
+    workers read the stored copies from the output folder, so with ``backend="ray"`` on several machines that
+    folder must be on a filesystem every node sees.
 
     ``backend`` ``local``: ``workers`` processes on this machine (None: 1). ``ray``: every val episode and scene a
     Ray task, ``workers`` of them submitted at a time (None: twice the cluster's CPUs), on the cluster at
@@ -146,15 +188,27 @@ def build_dataset(
     out = Path(out)
     if (out / MANIFEST).exists() and not overwrite:
         raise FileExistsError(f"{out} already holds a dataset; pass overwrite=True (--overwrite) to replace it")
+    cfg = config or DatasetConfig()
+    if scene_dir is not None:
+        count = len(imported_scene_files(scene_dir))
+        needed = max(max(cfg.seen_scenes), max(cfg.unseen_scenes)) + 1
+        if needed > count:
+            raise InvalidArgument(f"--scene-dir {scene_dir} holds {count} scene(s); the config numbers {needed}")
     if backend == "local":
-        return _build(out, config or DatasetConfig(), materialise_train, workers or 1, progress, None)
+        return _build(out, cfg, materialise_train, workers or 1, progress, None, scene_dir)
     with ray_session(address, workers or os.cpu_count() or 1, "dataset build --backend ray") as ray:
         in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
-        return _build(out, config or DatasetConfig(), materialise_train, in_flight, progress, ray)
+        return _build(out, cfg, materialise_train, in_flight, progress, ray, scene_dir)
 
 
 def _build(
-    out: Path, cfg: DatasetConfig, materialise_train: int, workers: int, progress: bool, ray: ModuleType | None
+    out: Path,
+    cfg: DatasetConfig,
+    materialise_train: int,
+    workers: int,
+    progress: bool,
+    ray: ModuleType | None,
+    scene_dir: str | Path | None = None,
 ) -> Path:
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
@@ -162,10 +216,17 @@ def _build(
     (tmp / "episodes").mkdir(parents=True)
     counts: Counter = Counter()
     files: dict[str, str] = {}
+    stored_scenes: str | None = None
+    if scene_dir is not None:  # the scenes travel with the dataset; the workers read the stored copies
+        (tmp / SCENES).mkdir()
+        for path in imported_scene_files(scene_dir):
+            shutil.copyfile(path, tmp / SCENES / path.name)
+            files[f"{SCENES}/{path.name}"] = sha256_file(tmp / SCENES / path.name)
+        stored_scenes = str(tmp / SCENES)
     episode_files: dict[str, str] = {}
     splits: dict[str, SplitEntry] = {}
     for group in ("val_seen", "val_unseen"):
-        tasks = [(cfg, group, i) for i in range(cfg.val_episodes)]
+        tasks = [(cfg, group, i, stored_scenes) for i in range(cfg.val_episodes)]
         records = []
         for style in SketchStyle:
             (tmp / "sketches" / f"{group}_{style.value}").mkdir(parents=True)
@@ -187,7 +248,7 @@ def _build(
                 episodes=len(records), style=style.value, scenes=len(cfg.scene_seeds(group))
             )
     if materialise_train:
-        tasks = [(cfg, "train", i) for i in range(materialise_train)]
+        tasks = [(cfg, "train", i, stored_scenes) for i in range(materialise_train)]
         eps = list(_ordered(tasks, _train_worker, workers, "train", progress, ray))
         rel = "episodes/train.json"
         (tmp / rel).write_text(json.dumps(eps, indent=1, sort_keys=True) + "\n")
@@ -200,12 +261,12 @@ def _build(
         materialised=bool(materialise_train),
     )
     splits = {"train": train, **splits}
-    scene_tasks = [(seed, group) for group, seeds in (("seen", cfg.seen_scenes), ("unseen", cfg.unseen_scenes))
-                   for seed in seeds]  # fmt: skip
+    scene_tasks = [(seed, group, stored_scenes) for group, seeds in (("seen", cfg.seen_scenes),
+                   ("unseen", cfg.unseen_scenes)) for seed in seeds]  # fmt: skip
     # here one by one for a local build (cheap, and the episodes' workers have gone), as tasks on Ray
     scenes = dict(_ordered(scene_tasks, _scene_worker, workers if ray else 1, "scenes", False, ray))
     manifest = Manifest(
-        name=DATASET_NAME,
+        name=DATASET_NAME if scene_dir is None else IMPORTED_DATASET_NAME,
         version=DATASET_VERSION,
         task_version=TASK_VERSION,
         scene_generator_version=GENERATOR_VERSION,

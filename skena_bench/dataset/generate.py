@@ -24,6 +24,7 @@ from skena_bench.dataset.sampling import (
     rule_problem,
     sample_episode,
 )
+from skena_bench.errors import InvalidArgument
 from skena_bench.nav.expert import ShortestPathExpert
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.procedural import cached_apartment
@@ -74,6 +75,16 @@ class DatasetConfig:
             unseen_scenes=tuple(UNSEEN_SCENE_SEEDS[0] + k for k in range(unseen)),
             **kwargs,
         )
+
+    @classmethod
+    def imported(cls, count: int, **kwargs: Any) -> DatasetConfig:
+        """For ``count`` imported scenes (numbered 0..count-1 by name): the last ones unseen, 60:11 as in the paper."""
+        if count < 2:
+            raise InvalidArgument(f"a dataset needs at least 2 scenes (one seen, one unseen); the folder holds "
+                                  f"{count}: import more (a multi-storey model gives one per storey)")  # fmt: skip
+        unseen = max(1, round(count * 11 / 71))
+        return cls(seen_scenes=tuple(range(count - unseen)), unseen_scenes=tuple(range(count - unseen, count)),
+                   **kwargs)  # fmt: skip
 
     def scene_seeds(self, group: str) -> tuple[int, ...]:
         """The scene seeds an episode list draws from (val_unseen: the unseen ones; train, val_seen: the seen)."""
