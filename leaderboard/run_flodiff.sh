@@ -7,8 +7,8 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN=${BIN:-.venv/bin}
 WORKERS=${1:-2}
-for split in val_seen_low val_seen_high val_unseen_low val_unseen_high; do
-  for control in "" --sketch-shuffle; do
+for control in "" --sketch-shuffle; do  # the real runs first, then the controls
+  for split in val_seen_low val_seen_high val_unseen_low val_unseen_high; do
     out="leaderboard/results/flodiff_${split}${control:+_sketch-shuffle}.json"
     [[ -f "$out" ]] && continue  # finished
     "$BIN/skena-bench" eval --agent flodiff --split "$split" --workers "$WORKERS" --quiet --renderer fast \

@@ -122,7 +122,8 @@ def model_card(agent: str, results: dict, weights: Path, notes: str) -> str:
         "## How it was trained",
         "",
         "```bash",
-        "skena-bench demos collect --out DEMOS --episodes 4000 --workers 2 --sketch-size 128 --seed 0",
+        "skena-bench demos collect --out DEMOS --episodes 4000 --workers 2 --sketch-size 128 --seed 0"
+        + (" --rgb --renderer tiny" if meta["variant"] == "rgbd" else ""),
         command_of(train_args).replace(str(train_args.get("demos")), "DEMOS").replace(str(train_args["out"]), "RUN"),
         f"python -m skena_baselines.skenavigator.export RUN --agent {agent} --stop-threshold "
         f"{meta.get('stop_threshold')}",
