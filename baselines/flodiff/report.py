@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +69,7 @@ def model_card(results: dict, weights: Path, machine: str, probe: str) -> str:
         "# Model card: `flodiff`",
         "",
         f"File: `{AGENT}.pt` ({path.stat().st_size / 1e6:.1f} MB, float16 EMA weights, computed in float32; sha256 "
-        f"`{sha256(path)}`). Architecture: `FloDiffConfig` `{saved['config']}`.",
+        f"`{sha256(path)}`). Architecture: `FloDiffConfig` `{json.dumps(saved['config'], sort_keys=True)}`.",
         "",
         "FloNa's FloDiff with the sketch in the floor plan's place (SkeNa's adaptation): a condition encoder (a "
         "quarter-width NatureCNN per depth frame where FloDiff has EfficientNet-B0, a second CNN over the sketch "
@@ -96,7 +97,8 @@ def model_card(results: dict, weights: Path, machine: str, probe: str) -> str:
         "",
         f"![training curve]({AGENT}_curve.png)",
         "",
-        "## Evaluation (all 400 episodes of each val split, `bash leaderboard/run_flodiff.sh`)",
+        "## Evaluation (`bash leaderboard/run_flodiff.sh`: all 400 episodes of each val split; the sketch-shuffle "
+        "controls on the number of episodes the last column gives; ms/step is agent and env together, 2 workers)",
         "",
         "| split | SR % | SPL % | SoftSPL % | DTG m | steps | ms/step | episodes |",
         "|---|---|---|---|---|---|---|---|",
