@@ -212,11 +212,12 @@ def _leaderboard(args: argparse.Namespace) -> int:
     from skena_bench.eval.leaderboard import write_leaderboard
 
     try:
-        csv, md, board = write_leaderboard(args.paths, args.out)
+        csv, md, board = write_leaderboard(args.paths, args.out, html_page=args.html)
     except OSError as exc:  # a missing input or an unwritable --out
         raise UserError(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
     print(md.read_text())
-    print(f"wrote {csv} and {md} ({len(board)} rows)")
+    page = f" and {md.with_suffix('.html')}" if args.html else ""
+    print(f"wrote {csv}, {md}{page} ({len(board)} rows)")
     return 0
 
 
@@ -318,6 +319,8 @@ def build_parser() -> argparse.ArgumentParser:
                         epilog=EXAMPLES["leaderboard"])  # fmt: skip
     lb.add_argument("paths", nargs="*", default=["leaderboard/results"], help="results files or directories")
     lb.add_argument("--out", default="leaderboard", help="directory for leaderboard.csv and leaderboard.md")
+    lb.add_argument("--html", action="store_true", help="also write leaderboard.html: a self-contained page with "
+                    "sortable tables, SR/SPL bars with 95 %% intervals and SR against geodesic distance")  # fmt: skip
     lb.set_defaults(func=_leaderboard)
 
     b = sub.add_parser("bench", help="env steps/s and raw frames/s per renderer, worker scaling, memory per env",

@@ -534,3 +534,22 @@ def test_cli_leaderboard_over_an_empty_results_file(tmp_path, capsys):
     with pytest.warns(UserWarning, match="empty.json: no schema_version"):
         assert main(["leaderboard", str(tmp_path / "runs"), "--out", str(tmp_path / "lb")]) == 0
     assert "No results yet." in capsys.readouterr().out
+
+
+def test_the_html_leaderboard_holds_every_row_escaped_with_its_charts(tmp_path, embedded, split_episodes):
+    runs, data = tmp_path / "runs", embedded_block(embedded)
+    write(runs, "a.json", split_run(split_episodes, 120, dataset=data))
+    write(runs, "evil.json", split_run(split_episodes, 40, dataset=data, name='<script>alert("x")</script>'))
+    write(runs, "o.json", split_run(split_episodes, 400, dataset=data, name="oracle", privileged=True,
+                                    distribution="skena-bench"))  # fmt: skip
+    assert main(["leaderboard", str(runs), "--out", str(tmp_path / "lb"), "--html"]) == 0
+    page = (tmp_path / "lb" / "leaderboard.html").read_text()
+    assert page.startswith("<!DOCTYPE html>") and "http" not in page.replace('xmlns="http://www.w3.org/2000/svg"', "")
+    assert "<script>alert" not in page and "&lt;script&gt;alert(&quot;x&quot;)&lt;/script&gt;" in page
+    assert page.count('<tr class="privileged">') == 1 and "oracle 1 †" in page
+    body = page.split("<tbody>")[1].split("</tbody>")[0]
+    assert body.count("<tr") == 3  # oracle, alpha, the escaped one, ranked in that order
+    assert body.index("oracle 1") < body.index("alpha 1") < body.index("&lt;script&gt;")
+    assert 'data-value="30.000000"' in body  # alpha's SR on the split, a sort key
+    assert page.count('aria-label="SR and SPL on') == 1 and 'aria-label="SR against geodesic distance"' in page
+    assert "<title>SR 30.0 ± " in page  # the bar's interval, from the recomputed aggregates

@@ -318,12 +318,21 @@ def to_markdown(board: pd.DataFrame) -> str:
     return "\n".join(out)
 
 
-def write_leaderboard(paths: Iterable[str | Path], out_dir: str | Path) -> tuple[Path, Path, pd.DataFrame]:
-    """Build the leaderboard from results files; writes ``leaderboard.csv`` and ``leaderboard.md``."""
-    board = leaderboard(runs_table(paths))
+def write_leaderboard(
+    paths: Iterable[str | Path], out_dir: str | Path, html_page: bool = False
+) -> tuple[Path, Path, pd.DataFrame]:
+    """Build the leaderboard from results files; writes ``leaderboard.csv`` and ``leaderboard.md`` (and, with
+    ``html_page``, ``leaderboard.html``: ``skena_bench.eval.leaderboard_html``)."""
+    runs = runs_table(paths)
+    board = leaderboard(runs)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv, md = out / "leaderboard.csv", out / "leaderboard.md"
     board.apply(lambda column: column.map(csv_cell)).to_csv(csv, index=False, float_format="%.4f")
     md.write_text(to_markdown(board))
+    if html_page:
+        from skena_bench.eval.leaderboard_html import to_html
+
+        labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
+        (out / "leaderboard.html").write_text(to_html(board, runs, labels, FOOTNOTE))
     return csv, md, board

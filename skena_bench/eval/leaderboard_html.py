@@ -1,0 +1,203 @@
+"""The leaderboard as one self-contained HTML page (``skena-bench leaderboard --html``): no script or style from
+elsewhere, so it opens from disk and can be mailed or published as it is.
+
+Per task and dataset version: the ranked table (click a column head to sort; privileged rows marked †, controls
+and partial runs in their own tables), per val split a bar chart of SR and SPL with their 95 % intervals, and per
+agent SR against the episode's geodesic distance (the episode records binned by distance). Every name is escaped
+(``html.escape``); the charts are inline SVG drawn here.
+"""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from skena_bench.dataset.splits import VAL_SPLITS
+
+DISTANCE_BINS = (5.0, 10.0, 15.0, 20.0, 30.0)
+"""Edges (metres) of the geodesic-distance bins of the SR-against-distance chart (the episodes' 5-30 m range)."""
+COLORS = ("#4e79a7", "#f28e2b", "#59a14f", "#e15759", "#76b7b2", "#edc948", "#b07aa1", "#ff9da7", "#9c755f")
+
+STYLE = """
+body { font-family: system-ui, sans-serif; margin: 2em; color: #222; max-width: 1400px; }
+table { border-collapse: collapse; margin: 1em 0; font-size: 0.9em; }
+th, td { border: 1px solid #ccc; padding: 0.3em 0.6em; text-align: right; }
+th { background: #f3f3f3; cursor: pointer; user-select: none; }
+td.agent, th.agent { text-align: left; }
+tr.privileged td { color: #777; font-style: italic; }
+.charts { display: flex; flex-wrap: wrap; gap: 1em; }
+.note { color: #555; font-size: 0.85em; max-width: 60em; }
+"""
+
+SORT_SCRIPT = """
+document.querySelectorAll("table.sortable").forEach(function (table) {
+  table.querySelectorAll("th").forEach(function (th, column) {
+    th.addEventListener("click", function () {
+      var body = table.tBodies[0], rows = Array.from(body.rows);
+      var ascending = th.dataset.order !== "asc";
+      th.dataset.order = ascending ? "asc" : "desc";
+      rows.sort(function (a, b) {
+        var x = a.cells[column].dataset.value, y = b.cells[column].dataset.value;
+        var nx = parseFloat(x), ny = parseFloat(y);
+        var c = (isNaN(nx) || isNaN(ny)) ? String(x).localeCompare(String(y)) : nx - ny;
+        return ascending ? c : -c;
+      });
+      rows.forEach(function (row) { body.appendChild(row); });
+    });
+  });
+});
+"""
+
+
+def _esc(value: object) -> str:
+    return html.escape(str(value), quote=True)
+
+
+def _number(value: object, digits: int = 1) -> tuple[str, str]:
+    """(shown text, sort key) of a table value; a missing value shows a dash and sorts last."""
+    if value is None or (isinstance(value, float) and np.isnan(value)) or value is pd.NA:
+        return "-", "-1e9"
+    return f"{float(value):.{digits}f}", f"{float(value):.6f}"
+
+
+def _table(rows: pd.DataFrame, labels: pd.Series, first: str, splits: list[str]) -> str:
+    head = [f"<th>{_esc(first)}</th>", '<th class="agent">agent</th>', "<th>mean SR</th>"]
+    for s in splits:
+        head += [f"<th>{_esc(s)} {m}</th>" for m in ("SR", "SPL", "SoftSPL", "DTG")]
+    body = []
+    for i, row in rows.iterrows():
+        shown = row[first] if first != "rank" or pd.notna(row[first]) else "-"
+        cells = [f'<td data-value="{_esc(shown)}">{_esc(shown)}</td>',
+                 f'<td class="agent" data-value="{_esc(labels[i])}">{_esc(labels[i])}</td>']  # fmt: skip
+        text, key = _number(row.get("mean SR"))
+        cells.append(f'<td data-value="{key}">{text}</td>')
+        for s in splits:
+            for m in ("SR", "SPL", "SoftSPL", "DTG"):
+                text, key = _number(row.get(f"{s} {m}"), 2 if m == "DTG" else 1)
+                cells.append(f'<td data-value="{key}">{text}</td>')
+        css = ' class="privileged"' if bool(row["privileged"]) else ""
+        body.append(f"<tr{css}>" + "".join(cells) + "</tr>")
+    return ('<table class="sortable"><thead><tr>' + "".join(head) + "</tr></thead><tbody>" + "".join(body)
+            + "</tbody></table>")  # fmt: skip
+
+
+def bar_chart(split: str, runs: pd.DataFrame, labels: dict[str, str]) -> str:
+    """Inline SVG: SR and SPL (percent) of each agent on ``split``, with 95 % interval whiskers."""
+    rows = runs[runs["split"] == split]
+    width, height, left, bottom, top = 460, 60 + 26 * max(len(rows), 1), 190, 30, 24
+    scale = (width - left - 20) / 100.0
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" '
+             f'aria-label="SR and SPL on {_esc(split)}">',
+             f'<text x="{left}" y="16" font-size="13" font-weight="bold">{_esc(split)}: SR (dark) and SPL '
+             '(light), % with 95 % CI</text>']  # fmt: skip
+    for k, (_, row) in enumerate(rows.iterrows()):
+        y = top + 26 * k
+        parts.append(f'<text x="{left - 6}" y="{y + 15}" font-size="11" text-anchor="end">'
+                     f"{_esc(labels.get(row['key'], row['agent']))}</text>")  # fmt: skip
+        for j, (metric, color) in enumerate((("SR", "#2b5d8a"), ("SPL", "#8fb5d9"))):
+            mean, ci = float(row[metric]), float(row[f"{metric} ci95"])
+            yy = y + 2 + 10 * j
+            parts.append(f'<rect x="{left}" y="{yy}" width="{mean * scale:.1f}" height="9" fill="{color}">'
+                         f"<title>{metric} {mean:.1f} ± {ci:.1f}</title></rect>")  # fmt: skip
+            lo, hi = max(0.0, mean - ci), min(100.0, mean + ci)
+            parts.append(f'<line x1="{left + lo * scale:.1f}" x2="{left + hi * scale:.1f}" y1="{yy + 4.5}" '
+                         f'y2="{yy + 4.5}" stroke="#000" stroke-width="1"/>')  # fmt: skip
+    axis_y = height - bottom + 6
+    parts.append(f'<line x1="{left}" x2="{left + 100 * scale:.1f}" y1="{axis_y}" y2="{axis_y}" stroke="#888"/>')
+    for tick in (0, 25, 50, 75, 100):
+        x = left + tick * scale
+        parts.append(f'<text x="{x:.1f}" y="{axis_y + 14}" font-size="10" text-anchor="middle">{tick}</text>')
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def success_by_distance(files: list[str]) -> tuple[np.ndarray, np.ndarray]:
+    """(SR % per distance bin, episodes per bin) over the episode records of ``files`` (errors count as failures)."""
+    successes = np.zeros(len(DISTANCE_BINS) - 1)
+    counts = np.zeros(len(DISTANCE_BINS) - 1)
+    for file in files:
+        for record in json.loads(Path(file).read_text())["episodes"]:
+            k = int(np.searchsorted(DISTANCE_BINS, record["geodesic_distance"], side="right")) - 1
+            k = min(max(k, 0), len(counts) - 1)
+            counts[k] += 1
+            successes[k] += float(record["success"] or 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(counts > 0, 100.0 * successes / counts, np.nan), counts
+
+
+def distance_chart(series: list[tuple[str, np.ndarray, np.ndarray]]) -> str:
+    """Inline SVG: SR (%) against geodesic distance, one line per agent."""
+    width, height, left, right, top, bottom = 560, 300, 50, 170, 30, 40
+    plot_w, plot_h = width - left - right, height - top - bottom
+    centres = [(a + b) / 2 for a, b in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:])]
+    span = DISTANCE_BINS[-1] - DISTANCE_BINS[0]
+
+    def xy(d: float, sr: float) -> tuple[float, float]:
+        return left + (d - DISTANCE_BINS[0]) / span * plot_w, top + plot_h * (1 - sr / 100.0)
+
+    parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" '
+             'aria-label="SR against geodesic distance">',
+             f'<text x="{left}" y="16" font-size="13" font-weight="bold">SR (%) against the episode\'s geodesic '
+             "distance (m), all val splits</text>",
+             f'<rect x="{left}" y="{top}" width="{plot_w}" height="{plot_h}" fill="none" stroke="#888"/>']  # fmt: skip
+    for edge in DISTANCE_BINS:
+        x, _ = xy(edge, 0)
+        parts.append(f'<text x="{x:.1f}" y="{top + plot_h + 14}" font-size="10" text-anchor="middle">{edge:g}</text>')
+    for tick in (0, 50, 100):
+        _, y = xy(DISTANCE_BINS[0], tick)
+        parts.append(f'<text x="{left - 6}" y="{y + 3:.1f}" font-size="10" text-anchor="end">{tick}</text>')
+    for k, (label, rates, counts) in enumerate(series):
+        color = COLORS[k % len(COLORS)]
+        points = [xy(c, r) for c, r in zip(centres, rates) if not np.isnan(r)]
+        if points:
+            path = " ".join(f"{x:.1f},{y:.1f}" for x, y in points)
+            parts.append(f'<polyline points="{path}" fill="none" stroke="{color}" stroke-width="2"/>')
+            for (x, y), n in zip(points, counts[~np.isnan(rates)]):
+                parts.append(f'<circle cx="{x:.1f}" cy="{y:.1f}" r="3" fill="{color}"><title>{_esc(label)}: '
+                             f"{int(n)} episodes</title></circle>")  # fmt: skip
+        ly = top + 14 * k + 8
+        parts.append(f'<rect x="{left + plot_w + 10}" y="{ly - 8}" width="10" height="10" fill="{color}"/>'
+                     f'<text x="{left + plot_w + 24}" y="{ly + 1}" font-size="11">{_esc(label)}</text>')  # fmt: skip
+    parts.append("</svg>")
+    return "".join(parts)
+
+
+def to_html(board: pd.DataFrame, runs: pd.DataFrame, labels: pd.Series, footnote: str) -> str:
+    """The whole page for a leaderboard ``board`` (``leaderboard()``) and its ``runs`` (``runs_table()``)."""
+    from skena_bench.eval.leaderboard import AGENT, CONTROL, GROUP, RANKED
+
+    out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>skena-bench leaderboard</title>",
+           f"<style>{STYLE}</style></head><body>", "<h1>skena-bench leaderboard</h1>"]  # fmt: skip
+    if board.empty:
+        out.append("<p>No results yet.</p>")
+    runs = runs.copy()
+    runs["key"] = runs[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + runs["sketch_shuffle"].astype(str)
+    board_keys = board[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + board["sketch_shuffle"].astype(str)
+    label_of = dict(zip(board_keys, labels))
+    for (task, dataset, digest), group in board.groupby(GROUP, sort=True):
+        out.append(f"<h2>task v{_esc(task)}, {_esc(dataset)} (dataset hash {_esc(str(digest)[:12])})</h2>")
+        splits = [s for s in VAL_SPLITS if f"{s} SR" in group and group[f"{s} SR"].notna().any()]
+        ranked = group["status"] == RANKED
+        control = group["sketch_shuffle"].astype(bool)
+        apart = ~ranked & ~control
+        if ranked.any():
+            out.append(_table(group[ranked], labels, "rank", splits))
+        if apart.any():
+            out += ["<h3>Listed apart, not ranked</h3>", _table(group[apart], labels, "status", splits)]
+        if control.any():
+            out += ["<h3>Sketch-shuffle controls, not ranked</h3>", _table(group[control], labels, "status", splits)]
+        mine = runs[(runs["task_version"] == task) & (runs["dataset_version"] == dataset)
+                    & (runs["dataset_hash"] == digest)]  # fmt: skip
+        charts = [bar_chart(s, mine[mine["status"].isin([RANKED, CONTROL])], label_of) for s in splits]
+        out += ['<div class="charts">', *charts, "</div>"]
+        series = []
+        for key, rows in mine[mine["status"].isin([RANKED, CONTROL]) & mine["split"].isin(VAL_SPLITS)].groupby("key"):
+            rates, counts = success_by_distance(list(rows["file"]))
+            series.append((label_of.get(key, str(key)), rates, counts))
+        out.append(distance_chart(series))
+    out += [f'<p class="note">{_esc(footnote)}</p>', f"<script>{SORT_SCRIPT}</script>", "</body></html>"]
+    return "\n".join(out) + "\n"
