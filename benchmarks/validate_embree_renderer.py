@@ -11,6 +11,7 @@ pixels and of those that do not see a floor (a mesh scene's floor mesh lies on t
 adds under its rooms, and the two renderers settle that tie differently).
 
 Usage: python benchmarks/validate_embree_renderer.py [--seeds 0 1 2 3 4] [--poses 40] [--resolutions 64 128]
+       [--scene-files SCENE.json.gz ...]   (also imported scenes, from `skena-bench scenes import`)
 Exit status 1 when a row has fewer than 98 % of its depth pixels within 3 cm.
 """
 
@@ -67,6 +68,8 @@ def main() -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="procedural apartment seeds")
     parser.add_argument("--poses", type=int, default=40, help="random navigable poses per scene")
     parser.add_argument("--resolutions", type=int, nargs="+", default=[64, 128], help="square image sizes")
+    parser.add_argument("--scene-files", nargs="*", default=[], help="imported scene files to compare on as well")
+    parser.add_argument("--no-procedural", action="store_true", help="only the --scene-files")
     args = parser.parse_args()
     rng = np.random.default_rng(0)
     dense = dense_mesh_scene(args.seeds[0])
@@ -74,7 +77,14 @@ def main() -> int:
     kinds = ("boxes", "meshes", f"seed {args.seeds[0]} as meshes, subdivided to {dense_triangles:,} triangles")
     rows = {(kind, r): {key: [] for key in STATS} for kind in kinds for r in args.resolutions}
     triangles = 0
-    for seed in args.seeds:
+    for file in args.scene_files:
+        from skena_bench.scenes.types import Scene
+
+        scene = Scene.load(file)
+        kind = f"{scene.name} (imported, {sum(len(m.faces) for m in scene.meshes):,} triangles)"
+        for r, stats in compare(scene, args.resolutions, args.poses, rng).items():
+            rows[kind, r] = stats
+    for seed in [] if args.no_procedural else args.seeds:
         boxes = generate_apartment(seed)
         meshes = mesh_scene(boxes)
         triangles += sum(len(m.faces) for m in meshes.meshes)
@@ -84,13 +94,19 @@ def main() -> int:
                 for key, values in stats.items():
                     rows[kind, r][key] += values
     seeds = " ".join(map(str, args.seeds))
-    print(f"embree vs tiny, {args.poses} random navigable poses in each of {len(args.seeds)} procedural apartments "
-          f"(seeds {seeds}), as boxes and as meshes ({triangles:,} mesh triangles in all)\n")  # fmt: skip
+    if args.scene_files:
+        print(f"embree vs tiny, {args.poses} random navigable poses in each of {', '.join(args.scene_files)}")
+    if not args.no_procedural:
+        print(f"embree vs tiny, {args.poses} random navigable poses in each of {len(args.seeds)} procedural apartments "
+              f"(seeds {seeds}), as boxes and as meshes ({triangles:,} mesh triangles in all)")  # fmt: skip
+    print()
     print("| scenes | resolution | poses | depth within 3 cm | worst pose | median \\|depth difference\\| | "
           "RGB within 1 level | worst pose | RGB within 1 level, floors left out |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|")
     ok = True
     for (kind, r), s in rows.items():
+        if not s["depth"]:
+            continue
         depth, rgb = np.array(s["depth"]), np.array(s["rgb"])
         ok &= depth.mean() >= TARGET
         median = 1000 * np.median(s["median"])
