@@ -11,7 +11,7 @@ TORCH_SPEC ?= torch==2.13.0
 $(BIN)/skena-bench: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet "$(TORCH_SPEC)"
-	$(BIN)/pip install --quiet -e ".[test,baselines,ray,mesh]"
+	$(BIN)/pip install --quiet -e ".[test,baselines,ray,mesh,web]"
 	touch $@
 
 demo: $(BIN)/skena-bench

@@ -32,6 +32,7 @@ EXAMPLES = {
     "sketch import": "example: skena-bench sketch import --split val_seen_high --episode val_seen-00003 drawing.png",
     "demos collect": "example: skena-bench demos collect --split train --episodes 2000 --workers 2 --out demos/train",
     "demos verify": "example: skena-bench demos verify demos/train",
+    "play": "example: skena-bench play --split val_unseen_high --episodes 5 --out human.json",
     "scenes import": "example: skena-bench scenes import mp3d/17DRP5sb8fy/17DRP5sb8fy.glb --out my-scenes "
     "(an .obj in centimetres, z up: --up z --scale 0.01)",
 }
@@ -286,6 +287,20 @@ def _demos_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _play(args: argparse.Namespace) -> int:
+    try:
+        import uvicorn  # noqa: F401
+
+        from skena_bench.web.play import run_play
+    except ImportError as exc:
+        raise UserError(f"skena-bench play needs the web extra ({exc.name} is missing): pip install "
+                        "skena-bench[web]") from None  # fmt: skip
+    run_play(args.split, args.out, episodes=args.episodes, host=args.host, port=args.port,
+             open_browser=not args.no_browser, resume=args.resume, data=args.data, renderer=args.renderer,
+             resolution=args.resolution)  # fmt: skip
+    return 0
+
+
 def _scenes_import(args: argparse.Namespace) -> int:
     from skena_bench.dataset.import_config import ImportOptions
     from skena_bench.dataset.scene_import import import_scenes
@@ -414,6 +429,20 @@ def build_parser() -> argparse.ArgumentParser:
                             epilog=EXAMPLES["demos verify"])  # fmt: skip
     dver.add_argument("dir", help="the collection directory (its --out)")
     dver.set_defaults(func=_demos_verify)
+
+    pl = sub.add_parser("play", help="play val episodes yourself in a browser; a results file like eval's",
+                        epilog=EXAMPLES["play"])  # fmt: skip
+    pl.add_argument("--split", required=True, help="a val split, e.g. val_unseen_high")
+    pl.add_argument("--out", required=True, help="results file (beside it: <name>_records/, one picture per episode)")
+    pl.add_argument("--episodes", type=int, help="play the split's first N episodes (default: all)")
+    pl.add_argument("--resume", action="store_true", help="continue an earlier session from its sidecar")
+    pl.add_argument("--host", default="127.0.0.1", help="address to serve on (default: this machine only)")
+    pl.add_argument("--port", type=int, default=8765, help="port to serve on")
+    pl.add_argument("--no-browser", action="store_true", help="only serve; open the printed address yourself")
+    pl.add_argument("--renderer", default="tiny", choices=RENDERER_NAMES, help="depth renderer")
+    pl.add_argument("--resolution", type=int, default=128, help="depth image size in pixels")
+    pl.add_argument("--data", help=data_help)
+    pl.set_defaults(func=_play)
 
     sc = sub.add_parser("scenes", help="turn mesh files (a scan, a CAD model) into skena-bench scenes")
     scsub = sc.add_subparsers(dest="action", required=True)

@@ -17,7 +17,7 @@ LAYERS = [
     {"dataset"},
     {"dataset.build", "env", "agents", "vector", "sb3"},
     {"eval", "demos"},
-    {"bench", "cli"},
+    {"bench", "cli", "web"},
 ]
 """Bottom to top. A module may import its own layer and the ones below; the most specific name wins.
 The package's ``__init__`` (the version, the gymnasium registration) is imported first by every module anyway."""

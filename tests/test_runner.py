@@ -53,7 +53,7 @@ def test_lookup_is_lazy():
 
 
 def test_unknown_agent_suggests_names():
-    with pytest.raises(AgentNotFound, match="Did you mean 'oracle'.*Registered agents: flodiff, oracle, random"):
+    with pytest.raises(AgentNotFound, match="Did you mean 'oracle'.*Registered agents: flodiff, human, oracle, random"):
         load_agent_class("oracel")
     with pytest.raises(AgentNotFound, match="no such agent file"):
         load_agent_class("nowhere/agent.py:Agent")

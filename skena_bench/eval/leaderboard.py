@@ -334,5 +334,6 @@ def write_leaderboard(
         from skena_bench.eval.leaderboard_html import to_html
 
         labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
-        (out / "leaderboard.html").write_text(to_html(board, runs, labels, FOOTNOTE))
+        page = to_html(board, runs, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL)
+        (out / "leaderboard.html").write_text(page)
     return csv, md, board

@@ -166,9 +166,21 @@ def distance_chart(series: list[tuple[str, np.ndarray, np.ndarray]]) -> str:
     return "".join(parts)
 
 
-def to_html(board: pd.DataFrame, runs: pd.DataFrame, labels: pd.Series, footnote: str) -> str:
-    """The whole page for a leaderboard ``board`` (``leaderboard()``) and its ``runs`` (``runs_table()``)."""
-    from skena_bench.eval.leaderboard import AGENT, CONTROL, GROUP, RANKED
+def to_html(
+    board: pd.DataFrame,
+    runs: pd.DataFrame,
+    labels: pd.Series,
+    footnote: str,
+    group_keys: list[str],
+    agent_keys: list[str],
+    ranked: str,
+    control: str,
+) -> str:
+    """The whole page for a leaderboard ``board`` (``leaderboard.leaderboard()``) and its ``runs``
+    (``runs_table()``): ``group_keys`` are the columns that make one table (task and dataset), ``agent_keys`` an
+    agent's identity (its last one the privileged flag), ``ranked`` and ``control`` the status of ranked rows and of
+    sketch-shuffle controls (the leaderboard module's ``GROUP``, ``AGENT``, ``RANKED`` and ``CONTROL``)."""
+    GROUP, AGENT, RANKED, CONTROL = group_keys, agent_keys, ranked, control  # noqa: N806 - as the module names them
 
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>skena-bench leaderboard</title>",
            f"<style>{STYLE}</style></head><body>", "<h1>skena-bench leaderboard</h1>"]  # fmt: skip
@@ -181,15 +193,16 @@ def to_html(board: pd.DataFrame, runs: pd.DataFrame, labels: pd.Series, footnote
     for (task, dataset, digest), group in board.groupby(GROUP, sort=True):
         out.append(f"<h2>task v{_esc(task)}, {_esc(dataset)} (dataset hash {_esc(str(digest)[:12])})</h2>")
         splits = [s for s in VAL_SPLITS if f"{s} SR" in group and group[f"{s} SR"].notna().any()]
-        ranked = group["status"] == RANKED
-        control = group["sketch_shuffle"].astype(bool)
-        apart = ~ranked & ~control
-        if ranked.any():
-            out.append(_table(group[ranked], labels, "rank", splits))
+        is_ranked = group["status"] == RANKED
+        is_control = group["sketch_shuffle"].astype(bool)
+        apart = ~is_ranked & ~is_control
+        if is_ranked.any():
+            out.append(_table(group[is_ranked], labels, "rank", splits))
         if apart.any():
             out += ["<h3>Listed apart, not ranked</h3>", _table(group[apart], labels, "status", splits)]
-        if control.any():
-            out += ["<h3>Sketch-shuffle controls, not ranked</h3>", _table(group[control], labels, "status", splits)]
+        if is_control.any():
+            out += ["<h3>Sketch-shuffle controls, not ranked</h3>",
+                    _table(group[is_control], labels, "status", splits)]  # fmt: skip
         mine = runs[(runs["task_version"] == task) & (runs["dataset_version"] == dataset)
                     & (runs["dataset_hash"] == digest)]  # fmt: skip
         charts = [bar_chart(s, mine[mine["status"].isin([RANKED, CONTROL])], label_of) for s in splits]

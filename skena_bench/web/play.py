@@ -1,0 +1,184 @@
+"""``skena-bench play``: a person plays val episodes in a browser, and the runner scores them like any agent.
+
+The person is an agent (``HumanAgent``, registered as ``human``, not privileged), so the whole runner applies:
+the same env, every finished episode appended to the sidecar as it ends (a closed browser or a killed server loses
+nothing; ``--resume`` continues), and a normal results file that ``validate`` and ``leaderboard`` take. The agent
+runs in the runner's worker process; it hands each observation to the page's server (in the ``play`` process)
+through a ``multiprocessing`` manager's queues and waits for the person's action. The server
+(``skena_bench.web.server``, FastAPI) accepts only the four actions, and sends the true layout only after an
+episode has ended: the recorder's picture of the walked path over it, with the episode's metrics.
+"""
+
+from __future__ import annotations
+
+import base64
+import os
+import queue
+from multiprocessing.managers import BaseManager
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from skena_bench.agents import EpisodeStart
+from skena_bench.errors import UserError
+
+ADDRESS_VARIABLE = "SKENA_PLAY_ADDRESS"
+AUTHKEY_VARIABLE = "SKENA_PLAY_AUTHKEY"
+
+
+class PlayError(UserError, RuntimeError):
+    """The human agent was started outside ``skena-bench play``, or lost its page's server."""
+
+
+_observations: queue.Queue = queue.Queue()
+_actions: queue.Queue = queue.Queue()
+
+
+class Channel(BaseManager):
+    """The two queues between the agent (in a runner worker) and the page's server: observations out, actions in."""
+
+
+def observations() -> queue.Queue:
+    """The queue of observations (served by the ``play`` process; the agent gets a proxy of it)."""
+    return _observations
+
+
+def actions() -> queue.Queue:
+    """The queue of the person's actions."""
+    return _actions
+
+
+Channel.register("observations", callable=observations)
+Channel.register("actions", callable=actions)
+
+
+def serve_channel() -> tuple[str, str]:
+    """Serve the queues from a thread of this process; (address, authkey hex) for the agent's env vars."""
+    import threading
+
+    authkey = os.urandom(16)
+    server = Channel(address=("127.0.0.1", 0), authkey=authkey).get_server()
+    threading.Thread(target=server.serve_forever, daemon=True, name="play-channel").start()
+    host, port = server.address
+    return f"{host}:{port}", authkey.hex()
+
+
+def png_base64(image: np.ndarray) -> str:
+    """An RGB or grey uint8 image as a base64 PNG."""
+    if image.ndim == 3 and image.shape[2] == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, data = cv2.imencode(".png", image)
+    assert ok
+    return base64.b64encode(data.tobytes()).decode()
+
+
+def depth_image(depth: np.ndarray, max_depth: float = 5.0) -> np.ndarray:
+    """Depth (H, W, 1) metres as a grey uint8 image, near bright, far dark."""
+    return (255 * (1 - np.clip(depth[..., 0] / max_depth, 0, 1))).astype(np.uint8)
+
+
+class HumanAgent:
+    """A person at a browser, through ``skena-bench play``."""
+
+    name = "human"
+    version = "1"
+    privileged = False
+
+    def __init__(self, checkpoint: str | None = None):
+        address, authkey = os.environ.get(ADDRESS_VARIABLE), os.environ.get(AUTHKEY_VARIABLE)
+        if not address or not authkey:
+            raise PlayError("the human agent plays through a browser: run `skena-bench play --split SPLIT --out "
+                            "human.json` (it serves the page and starts the episodes)")  # fmt: skip
+        host, _, port = address.rpartition(":")
+        channel = Channel(address=(host, int(port)), authkey=bytes.fromhex(authkey))
+        try:
+            channel.connect()
+        except OSError as exc:
+            raise PlayError(f"cannot reach the play server at {address} ({exc})") from None
+        self._out = channel.observations()
+        self._in = channel.actions()
+        self._episode: dict[str, Any] = {}
+        self._step = 0
+
+    def reset(self, start: EpisodeStart) -> None:
+        self._episode = {"episode_id": start.episode.episode_id, "max_steps": start.task.max_steps}
+        self._step = 0
+
+    def act(self, observation: dict[str, Any]) -> int:
+        message = {
+            **self._episode,
+            "step": self._step,
+            "sketch": png_base64(observation["sketch"]),
+            "depth": png_base64(depth_image(observation["depth"])),
+            "rgb": png_base64(observation["rgb"]) if "rgb" in observation else None,
+        }
+        self._out.put(message)
+        action = self._in.get()
+        self._step += 1
+        return int(action)
+
+
+def run_play(
+    split: str,
+    out: str,
+    episodes: int | None = None,
+    host: str = "127.0.0.1",
+    port: int = 8765,
+    open_browser: bool = True,
+    resume: bool = False,
+    data: str | None = None,
+    renderer: str = "tiny",
+    resolution: int = 128,
+    stay: bool = True,
+    on_ready=None,
+):
+    """Serve the page, play the episodes through the runner, write the results file; (results, path).
+
+    ``stay``: keep serving after the last episode (for its summary) until Ctrl-C. ``on_ready(url)`` is called once
+    the server answers (tests drive the page from it).
+    """
+    import threading
+    import time
+    import webbrowser
+
+    import uvicorn
+
+    from skena_bench.eval.runner import EvalConfig, run_eval, sidecar_path
+    from skena_bench.web.server import PlayState, make_app
+
+    address, authkey = serve_channel()
+    os.environ[ADDRESS_VARIABLE], os.environ[AUTHKEY_VARIABLE] = address, authkey  # the worker inherits them
+    results = Path(out)
+    records = results.with_name(results.stem + "_records")
+    config = EvalConfig(agent="human", split=split, episodes=episodes, out=str(results), resume=resume, data=data,
+                        renderer=renderer, resolution=resolution, record=str(records), step_timeout=0,
+                        episode_timeout=0)  # fmt: skip
+    config.check()
+    state = PlayState(sidecar=sidecar_path(results), records=records, results=results)
+    server = uvicorn.Server(uvicorn.Config(make_app(state), host=host, port=port, log_level="warning"))
+    stop = threading.Event()
+    threading.Thread(target=server.run, daemon=True, name="play-server").start()
+    threading.Thread(target=state.pump, args=(stop,), daemon=True, name="play-pump").start()
+    while not server.started:
+        time.sleep(0.05)
+    url = f"http://{host}:{port}/"
+    print(f"play at {url} (Ctrl-C stops; --resume continues where it stopped)", flush=True)
+    if on_ready is not None:
+        on_ready(url)
+    if open_browser:
+        webbrowser.open(url)
+    try:
+        done = run_eval(config, progress=False)
+        state.done = True
+        if stay:
+            print(f"all episodes played; wrote {done[1]}. The page shows the last summary until Ctrl-C.", flush=True)
+            while True:
+                time.sleep(1)
+        return done
+    except KeyboardInterrupt:
+        return None
+    finally:
+        stop.set()
+        server.should_exit = True
