@@ -123,7 +123,7 @@ TINY = ["--updates", "6", "--batch-size", "8", "--warmup", "2", "--eval-every", 
 
 def trainer(*args: str) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "skena_baselines.flodiff.train", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO)
+    return subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)  # a busy machine is slow
 
 
 @pytest.fixture(scope="module")

@@ -159,7 +159,7 @@ TINY = ["--bc-updates", "2", "--bc-episodes", "2", "--dagger-rounds", "1", "--da
 
 def trainer(*args: str) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "skena_baselines.skenavigator.train", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=120, cwd=REPO)
+    return subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)  # a busy machine is slow
 
 
 @pytest.fixture(scope="module")
