@@ -37,7 +37,7 @@ from scipy import ndimage
 from skena_bench.config import TaskConfig
 from skena_bench.core import sha256_file
 from skena_bench.dataset.import_config import ImportOptions, MeshImportError
-from skena_bench.scenes.types import Mesh, Room, Scene
+from skena_bench.scenes.types import Mesh, Room, Scene, signed_area
 
 FORMATS = (".glb", ".gltf", ".obj", ".ply")
 """Mesh files the importer reads."""
@@ -209,15 +209,10 @@ def read_house_regions(path: Path, level: int) -> tuple[Room, ...]:
             continue
         label = regions[region][1]
         polygon = vertices[surface]
-        if _signed_area(polygon) < 0:
+        if signed_area(polygon) < 0:
             polygon = polygon[::-1]
         rooms.append(Room(id=len(rooms), type=MATTERPORT_REGION_TYPES.get(label, "room"), polygon=tuple(polygon)))
     return tuple(rooms)
-
-
-def _signed_area(polygon: list[tuple[float, float]]) -> float:
-    p = np.asarray(polygon)
-    return float(np.dot(p[:, 0], np.roll(p[:, 1], -1)) - np.dot(p[:, 1], np.roll(p[:, 0], -1))) / 2
 
 
 def free_space_span(free: np.ndarray, cell: float) -> float:

@@ -50,6 +50,13 @@ def _snap(obj: object, **values: Any) -> None:
         object.__setattr__(obj, name, value)
 
 
+def signed_area(points) -> float:
+    """Shoelace area of a polygon given as (x, y) points: positive when counter-clockwise."""
+    pts = np.asarray(points, dtype=np.float64)
+    x, y = pts[:, 0], pts[:, 1]
+    return float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2
+
+
 @dataclass(frozen=True)
 class Box:
     """An axis-aligned solid block: a wall piece or a piece of furniture."""
@@ -121,9 +128,7 @@ class Room:
     @property
     def area(self) -> float:
         """Floor area, m^2 (shoelace formula)."""
-        pts = np.asarray(self.polygon)
-        x, y = pts[:, 0], pts[:, 1]
-        return float(abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))) / 2)
+        return abs(signed_area(self.polygon))
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready dict."""
