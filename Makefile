@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 # A CPU build of torch; a bare `torch` requirement would pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean browser
 
 $(BIN)/skena-bench: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -17,8 +17,16 @@ $(BIN)/skena-bench: pyproject.toml
 demo: $(BIN)/skena-bench
 	$(BIN)/skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --out runs/demo.json --overwrite
 
-test: $(BIN)/skena-bench
+test: $(BIN)/skena-bench browser
 	$(BIN)/python -m pytest -q
+
+# The browser tests drive Debian's Chromium through playwright (playwright's own browser download is not used).
+# Installed here when missing and this is a root shell with apt-get; otherwise those tests say why they skip.
+browser:
+	@command -v chromium >/dev/null || { [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null && \
+	  { DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null 2>&1 || \
+	    { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium >/dev/null; }; }; } || \
+	  echo "no Chromium (apt-get install chromium): the browser tests will be skipped"
 
 lint: $(BIN)/skena-bench
 	$(BIN)/ruff check skena_bench baselines tests benchmarks docs examples

@@ -33,6 +33,7 @@ EXAMPLES = {
     "demos collect": "example: skena-bench demos collect --split train --episodes 2000 --workers 2 --out demos/train",
     "demos verify": "example: skena-bench demos verify demos/train",
     "play": "example: skena-bench play --split val_unseen_high --episodes 5 --out human.json",
+    "draw": "example: skena-bench draw --split val_unseen_high --episode 3 --store human-sketches [--from-views]",
     "scenes import": "example: skena-bench scenes import mp3d/17DRP5sb8fy/17DRP5sb8fy.glb --out my-scenes "
     "(an .obj in centimetres, z up: --up z --scale 0.01)",
 }
@@ -227,16 +228,7 @@ def _find_episode(data, split: str, episode: str):
 
     dataset = Dataset(data)
     view = dataset.split(split)
-    episodes = view.episodes
-    if episode.isdigit() and int(episode) < len(episodes):
-        ep = episodes[int(episode)]
-    else:
-        matches = [e for e in episodes if e.episode_id == episode]
-        if not matches:
-            raise InvalidArgument(f"no episode {episode!r} in {split}; give an index 0..{len(episodes) - 1} or an id "
-                             f"like {episodes[0].episode_id!r}")  # fmt: skip
-        ep = matches[0]
-    return dataset, ep
+    return dataset, view.episodes[view.index_of(episode)]
 
 
 def _sketch_show(args: argparse.Namespace) -> int:
@@ -287,6 +279,20 @@ def _demos_verify(args: argparse.Namespace) -> int:
     return 0
 
 
+def _draw(args: argparse.Namespace) -> int:
+    try:
+        import uvicorn  # noqa: F401
+
+        from skena_bench.web.draw import prepare, run_draw
+    except ImportError as exc:
+        raise UserError(f"skena-bench draw needs the web extra ({exc.name} is missing): pip install "
+                        "skena-bench[web]") from None  # fmt: skip
+    task = prepare(args.split, args.episode, args.store, from_views=args.from_views, data=args.data,
+                   renderer=args.renderer, resolution=args.resolution, overwrite=args.overwrite)  # fmt: skip
+    run_draw(task, host=args.host, port=args.port, open_browser=not args.no_browser)
+    return 0
+
+
 def _play(args: argparse.Namespace) -> int:
     try:
         import uvicorn  # noqa: F401
@@ -310,6 +316,19 @@ def _scenes_import(args: argparse.Namespace) -> int:
     print(f"wrote {len(written)} scene(s) and {args.out}/index.json; build episodes on them with "
           f"`skena-bench dataset build --scene-dir {args.out} --out DATA`")  # fmt: skip
     return 0
+
+
+DATA_HELP = "dataset directory (default: the dataset embedded in the package)"
+
+
+def add_page_options(parser: argparse.ArgumentParser, port: int, images: str) -> None:
+    """The options of a command that serves a local page (play, draw)."""
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default: this machine only)")
+    parser.add_argument("--port", type=int, default=port, help="port to serve on")
+    parser.add_argument("--no-browser", action="store_true", help="only serve; open the printed address yourself")
+    parser.add_argument("--renderer", default="tiny", choices=RENDERER_NAMES, help=f"renderer of {images}")
+    parser.add_argument("--resolution", type=int, default=128, help=f"size in pixels of {images}")
+    parser.add_argument("--data", help=DATA_HELP)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -354,7 +373,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--out", help="also write the numbers as JSON")
     b.set_defaults(func=_bench)
 
-    data_help = "dataset directory (default: the dataset embedded in the package)"
+    data_help = DATA_HELP
     d = sub.add_parser("dataset", help="build, describe or verify the SoR-procedural dataset")
     dsub = d.add_subparsers(dest="action", required=True)
     db = dsub.add_parser("build", help="build the dataset (val splits with sketches, optional train episodes)",
@@ -436,13 +455,19 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", required=True, help="results file (beside it: <name>_records/, one picture per episode)")
     pl.add_argument("--episodes", type=int, help="play the split's first N episodes (default: all)")
     pl.add_argument("--resume", action="store_true", help="continue an earlier session from its sidecar")
-    pl.add_argument("--host", default="127.0.0.1", help="address to serve on (default: this machine only)")
-    pl.add_argument("--port", type=int, default=8765, help="port to serve on")
-    pl.add_argument("--no-browser", action="store_true", help="only serve; open the printed address yourself")
-    pl.add_argument("--renderer", default="tiny", choices=RENDERER_NAMES, help="depth renderer")
-    pl.add_argument("--resolution", type=int, default=128, help="depth image size in pixels")
-    pl.add_argument("--data", help=data_help)
+    add_page_options(pl, 8765, "the images shown (depth, and RGB where the renderer draws it)")
     pl.set_defaults(func=_play)
+
+    dr = sub.add_parser("draw", help="draw an episode's sketch yourself in a browser; stored as a user sketch",
+                        epilog=EXAMPLES["draw"])  # fmt: skip
+    dr.add_argument("--split", required=True, help="split name, e.g. val_unseen_high")
+    dr.add_argument("--episode", required=True, help="episode index in the split, or its id")
+    dr.add_argument("--store", default="user-sketches", help="directory holding user sketches (as sketch import)")
+    dr.add_argument("--from-views", action="store_true",
+                    help="draw from a walk-through of the expert's depth/RGB frames only, not the layout")  # fmt: skip
+    dr.add_argument("--overwrite", action="store_true", help="draw an episode that already has a stored sketch")
+    add_page_options(dr, 8766, "the walk-through of --from-views")
+    dr.set_defaults(func=_draw)
 
     sc = sub.add_parser("scenes", help="turn mesh files (a scan, a CAD model) into skena-bench scenes")
     scsub = sc.add_subparsers(dest="action", required=True)

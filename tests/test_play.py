@@ -1,7 +1,7 @@
 """skena-bench play: a person's key presses reach the env through the runner, and the session is a results file.
 
 The browser is stood in for by HTTP calls to the page's server (httpx); the page itself in a real headless Chromium
-is for the browser tests of the pages (issue 15).
+is tested in tests/test_browser.py.
 """
 
 from __future__ import annotations
@@ -82,3 +82,76 @@ def test_the_human_agent_outside_play_says_how_to_play(monkeypatch):
     monkeypatch.delenv("SKENA_PLAY_ADDRESS", raising=False)
     with pytest.raises(PlayError, match="skena-bench play"):
         HumanAgent()
+
+
+def play_cli(out, port: int, *extra: str):
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "skena_bench.cli", "play", "--split", "val_unseen_high", "--episodes", "2",
+           "--resolution", "32", "--port", str(port), "--no-browser", "--out", str(out), *extra]  # fmt: skip
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+
+
+def wait_until_up(client, url: str, process, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if process.poll() is not None:
+            raise AssertionError(f"play exited with {process.returncode}: {process.stderr.read()}")
+        try:
+            client.get(url + "api/state")
+            return
+        except httpx.TransportError:
+            time.sleep(0.2)
+    raise AssertionError("the play server did not come up")
+
+
+def test_a_killed_play_server_loses_no_finished_episode_and_resume_plays_the_rest(tmp_path):
+    """Episode 1 is played, the server is killed (SIGKILL) in episode 2, and --resume replays only episode 2."""
+    import os
+    import signal
+
+    from skena_bench.eval.runner import read_sidecar, sidecar_path
+
+    out, port = tmp_path / "human.json", free_port()
+    url = f"http://127.0.0.1:{port}/"
+    first = play_cli(out, port)
+    try:
+        with httpx.Client(timeout=30) as client:
+            wait_until_up(client, url, first)
+            ep1 = wait_for_observation(client, url)["observation"]["episode_id"]
+            assert client.post(url + "api/action", json={"action": 1}).status_code == 200
+            wait_for_observation(client, url)
+            assert client.post(url + "api/action", json={"action": 0}).status_code == 200  # episode 1 ends
+            ep2 = None
+            while ep2 is None or ep2 == ep1:
+                ep2 = wait_for_observation(client, url)["observation"]["episode_id"]
+            # A client that sends half a request and hangs up mid-episode: the server carries on.
+            with socket.create_connection(("127.0.0.1", port)) as raw:
+                raw.sendall(b'POST /api/action HTTP/1.1\r\nHost: x\r\nContent-Length: 40\r\n\r\n{"act')
+            assert client.get(url + "api/state").json()["observation"]["episode_id"] == ep2
+            assert client.post(url + "api/action", json={"action": 2}).status_code == 200  # one step into episode 2
+            wait_for_observation(client, url)
+    finally:
+        os.killpg(first.pid, signal.SIGKILL)
+        first.wait(30)
+    _, kept = read_sidecar(sidecar_path(out))
+    assert [r["episode_id"] for r in kept] == [ep1] and kept[0]["steps"] == 2 and not out.exists()
+
+    second = play_cli(out, port, "--resume")
+    try:
+        with httpx.Client(timeout=30) as client:
+            wait_until_up(client, url, second)
+            state = wait_for_observation(client, url)
+            assert state["observation"]["episode_id"] == ep2 and state["observation"]["step"] == 0
+            assert client.post(url + "api/action", json={"action": 0}).status_code == 200
+            deadline = time.monotonic() + 120
+            while not out.exists() and time.monotonic() < deadline:
+                time.sleep(0.2)
+    finally:
+        os.killpg(second.pid, signal.SIGINT)  # the page stays up after the last episode until Ctrl-C
+        second.wait(60)
+    results = load_results(out)
+    assert [r["episode_id"] for r in results["episodes"]] == [ep1, ep2]
+    assert results["episodes"][0] == kept[0]  # episode 1 exactly as it was recorded before the kill
+    assert results["episodes"][1]["steps"] == 1 and results["episodes"][1]["called_stop"]

@@ -88,6 +88,17 @@ class SplitView:
     def __len__(self) -> int:
         return self.dataset.manifest.splits[self.name].episodes
 
+    def index_of(self, key: str) -> int:
+        """The index of an episode given by its index in the split (``"3"``) or its id; a clear error otherwise."""
+        episodes = self.episodes
+        if key.isdigit() and int(key) < len(episodes):
+            return int(key)
+        for i, e in enumerate(episodes):
+            if e.episode_id == key:
+                return i
+        raise DatasetError(f"no episode {key!r} in {self.name}; give an index 0..{len(episodes) - 1} or an id like "
+                           f"{episodes[0].episode_id!r}")  # fmt: skip
+
     def sketch_image(self, episode: Episode) -> np.ndarray:
         """The shipped sketch of a val episode, uint8 (S, S, 3) RGB."""
         path = self.dataset.root / episode.info["sketch_file"]

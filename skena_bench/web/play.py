@@ -133,11 +133,14 @@ def run_play(
     resolution: int = 128,
     stay: bool = True,
     on_ready=None,
+    stay_until=None,
 ):
     """Serve the page, play the episodes through the runner, write the results file; (results, path).
 
-    ``stay``: keep serving after the last episode (for its summary) until Ctrl-C. ``on_ready(url)`` is called once
-    the server answers (tests drive the page from it).
+    The person sees the depth image, and the RGB image too where ``renderer`` draws it (the results file says so).
+
+    ``stay``: keep serving after the last episode (for its summary) until Ctrl-C, or until the ``threading.Event``
+    ``stay_until`` is set. ``on_ready(url)`` is called once the server answers (tests drive the page from it).
     """
     import threading
     import time
@@ -146,6 +149,7 @@ def run_play(
     import uvicorn
 
     from skena_bench.eval.runner import EvalConfig, run_eval, sidecar_path
+    from skena_bench.sim.renderer import renderer_class
     from skena_bench.web.server import PlayState, make_app
 
     address, authkey = serve_channel()
@@ -154,7 +158,7 @@ def run_play(
     records = results.with_name(results.stem + "_records")
     config = EvalConfig(agent="human", split=split, episodes=episodes, out=str(results), resume=resume, data=data,
                         renderer=renderer, resolution=resolution, record=str(records), step_timeout=0,
-                        episode_timeout=0)  # fmt: skip
+                        episode_timeout=0, rgb=renderer_class(renderer).supports_rgb)  # fmt: skip
     config.check()
     state = PlayState(sidecar=sidecar_path(results), records=records, results=results)
     server = uvicorn.Server(uvicorn.Config(make_app(state), host=host, port=port, log_level="warning"))
@@ -174,8 +178,8 @@ def run_play(
         state.done = True
         if stay:
             print(f"all episodes played; wrote {done[1]}. The page shows the last summary until Ctrl-C.", flush=True)
-            while True:
-                time.sleep(1)
+            while stay_until is None or not stay_until.is_set():
+                time.sleep(0.2)
         return done
     except KeyboardInterrupt:
         return None

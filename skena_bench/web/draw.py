@@ -1,0 +1,474 @@
+"""``skena-bench draw``: a person draws an episode's sketch in a browser, stored as a user sketch the env plays.
+
+The page has a drawing canvas beside what the person may look at: the episode's true top-down layout with the
+route (the default), or, with ``--from-views``, only a walk-through of the depth and RGB frames the shortest-path
+expert sees from start to goal. The start marker (a blue disc with a heading arrow) and the goal marker (a purple
+disc) are placed by the system and cannot be erased. Saving sends the strokes (pen and eraser polylines, in order),
+which the server draws onto white paper at the canvas size, puts the markers on top of, and stores through the
+same import as ``skena-bench sketch import`` (``skena_bench.sketch.user.import_user_sketch``), with the strokes
+kept beside it as JSON. ``gymnasium.make("skena/SkeNa-v1", split=..., user_sketches=STORE)`` then plays the
+episode with the drawn sketch.
+
+The server (FastAPI) binds 127.0.0.1 unless told otherwise, serves only its fixed routes (no path comes from the
+request), and refuses strokes that are malformed or outside the canvas with 422.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import cv2
+import numpy as np
+from pydantic import BaseModel, Field
+
+from skena_bench.core import Episode, file_stem
+from skena_bench.errors import InvalidArgument
+from skena_bench.scenes.types import Scene
+from skena_bench.sketch.markers import MarkerStyle, draw_markers
+from skena_bench.sketch.topdown import View, draw_layout
+from skena_bench.web.play import depth_image, png_base64
+
+CANVAS = 512
+"""Side of the drawing canvas in pixels (the stored sketch is resized to the env's sketch size)."""
+INK = (30, 30, 30)
+"""RGB of the pen, as the page draws it."""
+MAX_STROKES = 5000
+MAX_POINTS = 20000
+
+
+class Stroke(BaseModel):
+    """One pen or eraser polyline, in canvas pixels."""
+
+    tool: Literal["pen", "eraser"]
+    width: float = Field(ge=1, le=64)
+    points: list[tuple[float, float]] = Field(min_length=1, max_length=MAX_POINTS)
+
+
+class Drawing(BaseModel):
+    """The body of ``POST /api/save``: the strokes in the order they were drawn."""
+
+    strokes: list[Stroke] = Field(max_length=MAX_STROKES)
+
+
+@dataclass
+class DrawTask:
+    """One episode to draw: what the page may show, and where the markers go on the canvas."""
+
+    split: str
+    episode: Episode
+    store: Path
+    from_views: bool
+    start: tuple[float, float]
+    """Start marker on the canvas, pixels (column, row)."""
+    goal: tuple[float, float]
+    heading: float
+    """Start heading on the canvas: radians counter-clockwise from the canvas +x, as displayed."""
+    reference: np.ndarray | None = None
+    """The top-down layout shown beside the canvas (None with ``from_views``)."""
+    frames: list[dict[str, str]] = field(default_factory=list)
+    """The walk-through (with ``from_views``): base64 PNG depth and RGB per step of the expert."""
+    saved: list[str] = field(default_factory=list)
+    """Paths of the metadata stored by each save of this session."""
+
+    @property
+    def meta_path(self) -> Path:
+        return self.store / self.split / f"{file_stem(self.episode.episode_id)}.json"
+
+
+def canvas_with_markers(task: DrawTask, size: int = CANVAS) -> np.ndarray:
+    """White paper with the system's start and goal markers (RGB)."""
+    paper = np.full((size, size, 3), 255, dtype=np.uint8)
+    draw_markers(paper, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    return paper
+
+
+def marker_layer(task: DrawTask, size: int = CANVAS) -> np.ndarray:
+    """The markers alone on a transparent layer (RGBA), laid over the page's canvas so they cannot be erased."""
+    paper = canvas_with_markers(task, size)
+    alpha = np.where((paper != 255).any(axis=2), 255, 0).astype(np.uint8)
+    return np.dstack([paper, alpha])
+
+
+def render_drawing(task: DrawTask, drawing: Drawing, size: int = CANVAS) -> np.ndarray:
+    """The strokes in order (pen ink, eraser white) on white paper, then the markers on top: RGB uint8."""
+    paper = np.full((size, size, 3), 255, dtype=np.uint8)
+    for stroke in drawing.strokes:
+        color = INK if stroke.tool == "pen" else (255, 255, 255)
+        width = max(1, int(round(stroke.width)))
+        pts = np.round(np.asarray(stroke.points, dtype=np.float64) * 16).astype(np.int32)
+        if len(pts) == 1:
+            cv2.circle(paper, tuple(int(v) for v in pts[0]), max(1, width // 2) * 16, color, -1, cv2.LINE_AA, shift=4)
+        else:
+            cv2.polylines(paper, [pts.reshape(-1, 1, 2)], False, color, width, cv2.LINE_AA, shift=4)
+    draw_markers(paper, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    return paper
+
+
+def _check_strokes(drawing: Drawing, size: int = CANVAS) -> str | None:
+    """Why a drawing cannot be stored, or None."""
+    if not any(s.tool == "pen" for s in drawing.strokes):
+        return "nothing is drawn: draw the walls and rooms with the pen before saving"
+    if sum(len(s.points) for s in drawing.strokes) > MAX_POINTS * 10:
+        return f"the drawing has more than {MAX_POINTS * 10} points; simplify it"
+    for i, s in enumerate(drawing.strokes):
+        p = np.asarray(s.points, dtype=np.float64)
+        if not np.isfinite(p).all() or (p < -size).any() or (p > 2 * size).any():
+            return f"stroke {i} has points outside the {size} x {size} canvas"
+    return None
+
+
+def prepare(
+    split: str,
+    episode: str,
+    store: str | Path,
+    from_views: bool = False,
+    data: str | None = None,
+    renderer: str = "tiny",
+    resolution: int = 128,
+    overwrite: bool = False,
+    max_frames: int = 300,
+) -> DrawTask:
+    """Load the episode and prepare what the page shows; refuses to draw over a stored sketch without ``overwrite``."""
+    from skena_bench.dataset.store import Dataset
+
+    dataset = Dataset(data)
+    view = dataset.split(split)
+    index = view.index_of(episode)
+    ep = view.episodes[index]
+    scene = dataset.scene(ep.scene_id)
+    task = DrawTask(split=split, episode=ep, store=Path(store), from_views=from_views, start=(0, 0), goal=(0, 0),
+                    heading=0.0)  # fmt: skip
+    if task.meta_path.exists() and not overwrite:
+        raise InvalidArgument(f"a sketch for {ep.episode_id} is already stored at {task.meta_path}; pass --overwrite "
+                              "to draw it again, or give another --store")  # fmt: skip
+    if from_views:
+        _place_in_start_frame(task)
+        task.frames = walkthrough(split, index, data, renderer, resolution, max_frames)
+    else:
+        view = View.fit(scene.bounds(), CANVAS)
+        task.start = tuple(float(v) for v in view.px(*ep.start_position))
+        task.goal = tuple(float(v) for v in view.px(*ep.goal_position))
+        task.heading = float(ep.start_heading)
+        task.reference = layout_reference(scene, ep, view, task)
+    return task
+
+
+def _place_in_start_frame(task: DrawTask) -> None:
+    """Markers for a drawing made from views only: the start low in the canvas facing up, the goal where it lies
+    relative to the start (forward is up), both well inside the paper."""
+    ep = task.episode
+    dx, dy = ep.goal_position[0] - ep.start_position[0], ep.goal_position[1] - ep.start_position[1]
+    c, s = math.cos(ep.start_heading), math.sin(ep.start_heading)
+    forward, left = c * dx + s * dy, -s * dx + c * dy
+    pts = np.array([[0.0, 0.0], [-left, forward]])  # canvas x right, canvas y up (before flipping rows)
+    margin = max(2.0, 0.35 * float(np.hypot(forward, left)))
+    lo, hi = pts.min(axis=0) - margin, pts.max(axis=0) + margin
+    scale = CANVAS / float(max(hi - lo))
+    mid = (lo + hi) / 2
+    px = [(CANVAS / 2 + (p[0] - mid[0]) * scale, CANVAS / 2 - (p[1] - mid[1]) * scale) for p in pts]
+    task.start, task.goal = tuple(float(v) for v in px[0]), tuple(float(v) for v in px[1])
+    task.heading = math.pi / 2
+
+
+def layout_reference(scene: Scene, episode: Episode, view: View, task: DrawTask) -> np.ndarray:
+    """The true layout with furniture, the shortest route dotted, and the markers where the canvas has them."""
+    from skena_bench.nav.geodesic import GeodesicField, shortest_path
+
+    img = draw_layout(scene, view, furniture=True)
+    try:
+        route = shortest_path(GeodesicField(scene.navigability(), episode.goal_position), episode.start_position)
+    except ValueError:
+        route = np.zeros((0, 2))
+    cols, rows = view.px(route[:, 0], route[:, 1]) if len(route) else (np.zeros(0), np.zeros(0))
+    for k in range(0, len(cols), 3):
+        cv2.circle(img, (int(round(float(cols[k]))), int(round(float(rows[k])))), 2, (235, 140, 40), -1, cv2.LINE_AA)
+    draw_markers(img, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    return img
+
+
+def walkthrough(split: str, index: int, data: str | None, renderer: str, resolution: int, max_frames: int):
+    """The frames the shortest-path expert sees from the start to the goal: [{"depth": b64, "rgb": b64 | None}]."""
+    from skena_bench.env import SkeNaEnv
+
+    env = SkeNaEnv(split=split, renderer=renderer, resolution=resolution, rgb=True, data=data, expert_labels=True)
+    try:
+        obs, info = env.reset(options={"episode_index": index})
+        frames = []
+        for _ in range(max_frames):
+            frames.append({"depth": png_base64(depth_image(obs["depth"])),
+                           "rgb": png_base64(obs["rgb"]) if "rgb" in obs else None})  # fmt: skip
+            action = int(info["expert_action"])
+            if action == 0:
+                break
+            obs, _, terminated, truncated, info = env.step(action)
+            if terminated or truncated:
+                break
+        return frames
+    finally:
+        env.close()
+
+
+def save(task: DrawTask, drawing: Drawing, sketch_size: int = 256) -> Path:
+    """Store the drawing as the episode's user sketch (and its strokes as JSON beside it); the metadata path."""
+    from skena_bench.sketch.user import import_user_sketch
+
+    image = render_drawing(task, drawing)
+    out = task.store / task.split
+    out.mkdir(parents=True, exist_ok=True)
+    stem = file_stem(task.episode.episode_id)
+    with tempfile.TemporaryDirectory(dir=out) as tmp:
+        drawn = Path(tmp) / f"{stem}.drawn.png"
+        cv2.imwrite(str(drawn), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+        meta_path = import_user_sketch(drawn, task.store, task.split, task.episode.episode_id,
+                                       heading_degrees=math.degrees(task.heading), size=sketch_size,
+                                       keep_original=True)  # fmt: skip
+    meta = json.loads(meta_path.read_text())
+    strokes = out / f"{stem}.strokes.json"
+    strokes.write_text(json.dumps({"canvas": CANVAS, "mode": "views" if task.from_views else "layout",
+                                   "strokes": [s.model_dump() for s in drawing.strokes]}) + "\n")  # fmt: skip
+    meta.update(source="skena-bench draw", drawn_from="views" if task.from_views else "layout",
+                strokes_file=strokes.name)  # fmt: skip
+    meta_path.write_text(json.dumps(meta, indent=1) + "\n")
+    task.saved.append(str(meta_path))
+    return meta_path
+
+
+def _png(image: np.ndarray) -> bytes:
+    bgr = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
+    ok, data = cv2.imencode(".png", bgr)
+    assert ok
+    return data.tobytes()
+
+
+def make_app(task: DrawTask):
+    """The FastAPI app of one drawing session."""
+    from fastapi import FastAPI, HTTPException
+    from fastapi.responses import HTMLResponse, Response
+
+    from skena_bench.errors import UserError
+
+    app = FastAPI(title="skena-bench draw", docs_url=None, redoc_url=None, openapi_url=None)
+
+    @app.get("/", response_class=HTMLResponse)
+    def page() -> str:
+        return PAGE
+
+    @app.get("/api/info")
+    def info() -> dict[str, Any]:
+        return {"episode_id": task.episode.episode_id, "split": task.split, "canvas": CANVAS,
+                "mode": "views" if task.from_views else "layout", "frames": len(task.frames),
+                "saved": task.saved[-1] if task.saved else None}  # fmt: skip
+
+    @app.get("/markers.png")
+    def markers() -> Response:
+        return Response(_png(marker_layer(task)), media_type="image/png")
+
+    @app.get("/reference.png")
+    def reference() -> Response:
+        if task.reference is None:  # drawing from views: the layout is not the person's to see
+            raise HTTPException(404, "this session draws from the walk-through only; no layout is shown")
+        return Response(_png(task.reference), media_type="image/png")
+
+    @app.get("/api/frames")
+    def frames() -> list[dict[str, str]]:
+        if not task.from_views:
+            raise HTTPException(404, "this session draws from the layout; start it with --from-views for frames")
+        return task.frames
+
+    @app.post("/api/save")
+    def store(body: Drawing) -> dict[str, Any]:
+        problem = _check_strokes(body)
+        if problem:
+            raise HTTPException(422, problem)
+        try:
+            meta_path = save(task, body)
+        except UserError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {"stored": str(meta_path), **json.loads(meta_path.read_text())}
+
+    @app.get("/stored.png")
+    def stored() -> Response:
+        if not task.saved:
+            raise HTTPException(404, "nothing saved yet")
+        meta = json.loads(Path(task.saved[-1]).read_text())
+        return Response((Path(task.saved[-1]).parent / meta["sketch_file"]).read_bytes(), media_type="image/png")
+
+    return app
+
+
+def run_draw(task: DrawTask, host: str = "127.0.0.1", port: int = 8766, open_browser: bool = True, stay: bool = True,
+             on_ready=None) -> None:  # fmt: skip
+    """Serve the page until Ctrl-C (or, with ``stay=False``, until ``on_ready(url)`` returns)."""
+    import threading
+    import time
+    import webbrowser
+
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(make_app(task), host=host, port=port, log_level="warning"))
+    thread = threading.Thread(target=server.run, daemon=True, name="draw-server")
+    thread.start()
+    while not server.started:
+        if not thread.is_alive():
+            raise InvalidArgument(f"could not serve on {host}:{port} (is the port in use? pass --port)")
+        time.sleep(0.05)
+    url = f"http://{host}:{port}/"
+    where = "the walk-through" if task.from_views else "the layout"
+    print(f"draw {task.episode.episode_id} from {where} at {url}; Save stores it in {task.store} (Ctrl-C stops)",
+          flush=True)  # fmt: skip
+    try:
+        if on_ready is not None:
+            on_ready(url)
+        if open_browser:
+            webbrowser.open(url)
+        while stay:
+            time.sleep(1)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.should_exit = True
+        thread.join(timeout=10)
+    if task.saved:
+        print(f"stored {task.saved[-1]}; play it with gymnasium.make('skena/SkeNa-v1', split={task.split!r}, "
+              f"user_sketches={str(task.store)!r})")  # fmt: skip
+
+
+PAGE = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>skena-bench draw</title>
+<style>
+body { font-family: system-ui, sans-serif; margin: 1.5em; }
+.panes { display: flex; gap: 1.5em; align-items: flex-start; flex-wrap: wrap; }
+.paper { position: relative; width: 512px; height: 512px; background: #fff; border: 1px solid #888;
+         touch-action: none; }
+.paper canvas, .paper img { position: absolute; left: 0; top: 0; width: 512px; height: 512px; }
+#markers { pointer-events: none; }
+#reference { width: 512px; height: 512px; border: 1px solid #bbb; }
+#views img { width: 256px; height: 256px; image-rendering: pixelated; border: 1px solid #bbb; }
+button { font-size: 1.05em; margin: 0.2em; padding: 0.35em 0.8em; }
+button.on { background: #335; color: #fff; }
+#stored { width: 256px; height: 256px; border: 1px solid #bbb; }
+</style></head><body>
+<h1>skena-bench: draw the sketch of <span id="episode">...</span></h1>
+<p id="how"></p>
+<div class="panes">
+  <figure id="layout" hidden><img id="reference" alt="the layout to draw from">
+    <figcaption>what you draw from: the true layout, the route dotted in orange</figcaption></figure>
+  <figure id="views" hidden><div><img id="depth" alt="depth"> <img id="rgb" alt="rgb"></div>
+    <div><button id="prev">&larr; back</button><button id="playb">play</button><button id="next">on &rarr;</button>
+    <input id="slider" type="range" min="0" value="0"> <span id="frame"></span></div>
+    <figcaption>what you draw from: the walk from start to goal (depth, near is bright; and colour)</figcaption>
+  </figure>
+  <figure><div class="paper"><canvas id="ink" width="512" height="512"></canvas>
+    <img id="markers" src="/markers.png" alt=""></div>
+    <figcaption>your sketch (blue: the start, its arrow the way you face; purple: the goal; both placed for you)
+    </figcaption>
+    <div><button id="pen" class="on">pen</button><button id="eraser">eraser</button><button id="undo">undo</button>
+    <button id="clear">clear</button><button id="save">save</button></div>
+    <p id="status">draw the walls and rooms between the start and the goal</p>
+  </figure>
+  <figure id="result" hidden><img id="stored" alt="the stored sketch">
+    <figcaption>stored: the sketch as the agent will see it</figcaption></figure>
+</div>
+<script>
+var strokes = [], current = null, tool = "pen", frames = [], shown = 0, timer = null;
+var widths = {pen: 4, eraser: 24};
+var canvas = document.getElementById("ink"), ctx = canvas.getContext("2d");
+function redraw() {
+  ctx.clearRect(0, 0, canvas.width, canvas.height);
+  strokes.forEach(function (s) {
+    ctx.globalCompositeOperation = s.tool === "pen" ? "source-over" : "destination-out";
+    ctx.strokeStyle = "rgb(30,30,30)"; ctx.fillStyle = "rgb(30,30,30)";
+    ctx.lineWidth = s.width; ctx.lineCap = "round"; ctx.lineJoin = "round";
+    ctx.beginPath();
+    if (s.points.length === 1) {
+      ctx.arc(s.points[0][0], s.points[0][1], Math.max(1, Math.floor(s.width / 2)), 0, 2 * Math.PI); ctx.fill();
+    } else {
+      ctx.moveTo(s.points[0][0], s.points[0][1]);
+      s.points.slice(1).forEach(function (p) { ctx.lineTo(p[0], p[1]); });
+      ctx.stroke();
+    }
+  });
+  ctx.globalCompositeOperation = "source-over";
+}
+function at(e) {
+  var r = canvas.getBoundingClientRect();
+  return [Math.round((e.clientX - r.left) * canvas.width / r.width * 10) / 10,
+          Math.round((e.clientY - r.top) * canvas.height / r.height * 10) / 10];
+}
+canvas.addEventListener("pointerdown", function (e) {
+  canvas.setPointerCapture(e.pointerId);
+  current = {tool: tool, width: widths[tool], points: [at(e)]}; strokes.push(current); redraw();
+});
+canvas.addEventListener("pointermove", function (e) { if (current) { current.points.push(at(e)); redraw(); } });
+function end() { current = null; }
+canvas.addEventListener("pointerup", end); canvas.addEventListener("pointercancel", end);
+function pick(t) {
+  tool = t;
+  document.getElementById("pen").className = t === "pen" ? "on" : "";
+  document.getElementById("eraser").className = t === "eraser" ? "on" : "";
+}
+document.getElementById("pen").onclick = function () { pick("pen"); };
+document.getElementById("eraser").onclick = function () { pick("eraser"); };
+document.getElementById("undo").onclick = function () { strokes.pop(); redraw(); };
+document.getElementById("clear").onclick = function () { strokes = []; redraw(); };
+document.getElementById("save").onclick = function () {
+  var status = document.getElementById("status");
+  status.textContent = "saving...";
+  fetch("/api/save", {method: "POST", headers: {"Content-Type": "application/json"},
+                      body: JSON.stringify({strokes: strokes})}).then(function (r) {
+    return r.json().then(function (body) { return {ok: r.ok, body: body}; });
+  }).then(function (res) {
+    if (!res.ok) {
+      var d = res.body.detail;
+      status.textContent = "not saved: " + (typeof d === "string" ? d : JSON.stringify(d));
+      return;
+    }
+    status.textContent = "saved " + res.body.stored + " (" + strokes.length + " strokes)";
+    document.getElementById("stored").src = "/stored.png?" + Date.now();
+    document.getElementById("result").hidden = false;
+  });
+};
+function showFrame(i) {
+  if (!frames.length) return;
+  shown = Math.max(0, Math.min(frames.length - 1, i));
+  document.getElementById("depth").src = "data:image/png;base64," + frames[shown].depth;
+  var rgb = document.getElementById("rgb");
+  if (frames[shown].rgb) { rgb.src = "data:image/png;base64," + frames[shown].rgb; rgb.hidden = false; }
+  else { rgb.hidden = true; }
+  document.getElementById("slider").value = shown;
+  document.getElementById("frame").textContent = "step " + shown + " of " + (frames.length - 1);
+}
+document.getElementById("prev").onclick = function () { showFrame(shown - 1); };
+document.getElementById("next").onclick = function () { showFrame(shown + 1); };
+document.getElementById("slider").oninput = function (e) { showFrame(parseInt(e.target.value, 10)); };
+document.getElementById("playb").onclick = function () {
+  if (timer) { clearInterval(timer); timer = null; return; }
+  if (shown >= frames.length - 1) showFrame(0);
+  timer = setInterval(function () {
+    if (shown >= frames.length - 1) { clearInterval(timer); timer = null; } else { showFrame(shown + 1); }
+  }, 200);
+};
+fetch("/api/info").then(function (r) { return r.json(); }).then(function (info) {
+  document.getElementById("episode").textContent = info.episode_id + " (" + info.split + ")";
+  var how = document.getElementById("how");
+  if (info.mode === "layout") {
+    document.getElementById("reference").src = "/reference.png";
+    document.getElementById("layout").hidden = false;
+    how.textContent = "Copy the rooms and walls the route passes through, by hand, onto the paper on the right.";
+  } else {
+    document.getElementById("views").hidden = false;
+    how.textContent = "Watch the walk from start to goal, then draw the rooms and walls you passed, as you " +
+      "remember them, with the start facing up.";
+    fetch("/api/frames").then(function (r) { return r.json(); }).then(function (f) {
+      frames = f; document.getElementById("slider").max = f.length - 1; showFrame(0);
+    });
+  }
+  document.body.dataset.ready = "1";
+});
+</script></body></html>
+"""

@@ -1,0 +1,94 @@
+"""skena-bench draw without a browser: the server's routes, the drawing it stores, and its refusals.
+
+The page itself, driven by mouse strokes in a real Chromium, is tested in tests/test_browser.py.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fastapi")
+pytest.importorskip("httpx")
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from skena_bench.cli import main  # noqa: E402
+from skena_bench.errors import UserError  # noqa: E402
+from skena_bench.sketch.user import find_markers  # noqa: E402
+from skena_bench.web.draw import CANVAS, INK, Drawing, make_app, prepare, render_drawing  # noqa: E402
+
+SPLIT = "val_unseen_low"
+
+
+def pen(*points, width=4):
+    return {"tool": "pen", "width": width, "points": [list(p) for p in points]}
+
+
+def test_strokes_are_drawn_in_order_and_the_markers_stay_on_top(tmp_path):
+    task = prepare(SPLIT, "1", tmp_path)
+    sx, sy = (int(round(v)) for v in task.start)
+    drawing = Drawing(strokes=[pen((20, 100), (490, 100)), {"tool": "eraser", "width": 20, "points": [[250, 100]]},
+                               pen((sx - 40, sy), (sx + 40, sy), width=8)])  # fmt: skip
+    image = render_drawing(task, drawing)
+    assert image.shape == (CANVAS, CANVAS, 3) and np.array_equal(image, render_drawing(task, drawing))
+    assert tuple(image[100, 60]) == INK and tuple(image[100, 250]) == (255, 255, 255)  # drawn, then erased
+    found = find_markers(image)  # the pen ran through the start disc; the marker is drawn over it
+    assert np.allclose(found.start * CANVAS, task.start, atol=1.5)
+    assert np.allclose(found.goal * CANVAS, task.goal, atol=1.5)
+
+
+def test_the_server_stores_a_drawing_and_refuses_what_it_cannot_store(tmp_path):
+    task = prepare(SPLIT, "val_unseen-00002", tmp_path / "store")
+    client = TestClient(make_app(task))
+    assert client.get("/api/info").json()["mode"] == "layout" and client.get("/api/frames").status_code == 404
+    assert client.get("/reference.png").headers["content-type"] == "image/png"
+    assert client.get("/stored.png").status_code == 404  # nothing saved yet
+    refusals = {
+        "an eraser alone": {"strokes": [{"tool": "eraser", "width": 9, "points": [[5, 5], [9, 9]]}]},
+        "an unknown tool": {"strokes": [{"tool": "spray", "width": 4, "points": [[5, 5]]}]},
+        "a stroke with no points": {"strokes": [{"tool": "pen", "width": 4, "points": []}]},
+        "a point off the canvas": {"strokes": [pen((5, 5), (5, 99999))]},
+        "a width of 500": {"strokes": [pen((5, 5), (50, 5), width=500)]},
+        "not a drawing": {"image": "data:image/png;base64,AAAA"},
+    }
+    for what, body in refusals.items():
+        answer = client.post("/api/save", json=body)
+        assert answer.status_code == 422, what
+    assert "nothing is drawn" in client.post("/api/save", json=refusals["an eraser alone"]).json()["detail"]
+    assert "outside the 512 x 512 canvas" in client.post("/api/save", json=refusals["a point off the canvas"]).text
+    assert not task.meta_path.exists()  # nothing refused was stored
+    saved = client.post("/api/save", json={"strokes": [pen((30, 30), (480, 30), (480, 480))]})
+    assert saved.status_code == 200 and saved.json()["stored"] == str(task.meta_path)
+    meta = json.loads(task.meta_path.read_text())
+    assert meta["episode_id"] == "val_unseen-00002" and meta["drawn_from"] == "layout"
+    assert (task.meta_path.parent / meta["original_file"]).is_file()  # the full-size drawing, kept
+    assert client.get("/stored.png").content == (task.meta_path.parent / meta["sketch_file"]).read_bytes()
+
+
+def test_drawing_from_views_serves_frames_and_never_the_layout(tmp_path):
+    task = prepare(SPLIT, "0", tmp_path, from_views=True, resolution=32)
+    client = TestClient(make_app(task))
+    frames = client.get("/api/frames").json()
+    assert len(frames) == len(task.frames) > 1 and frames[0]["depth"] and frames[0]["rgb"]
+    assert client.get("/reference.png").status_code == 404 and client.get("/api/info").json()["mode"] == "views"
+    # The start faces up; the goal lies where it is relative to the start, at the start frame's scale.
+    ep = task.episode
+    dx, dy = np.subtract(ep.goal_position, ep.start_position)
+    c, s = np.cos(ep.start_heading), np.sin(ep.start_heading)
+    forward, left = c * dx + s * dy, -s * dx + c * dy
+    up, right = task.start[1] - task.goal[1], task.goal[0] - task.start[0]
+    assert np.isclose(np.arctan2(up, right), np.arctan2(forward, -left), atol=1e-6)
+    assert all(0 < v < CANVAS for v in (*task.start, *task.goal))
+
+
+def test_bad_episodes_and_stored_sketches_are_refused_with_what_to_do(tmp_path, capsys):
+    with pytest.raises(UserError, match="no episode 'nope' in val_unseen_low; give an index 0..399"):
+        prepare(SPLIT, "nope", tmp_path)
+    (tmp_path / SPLIT).mkdir()
+    (tmp_path / SPLIT / "val_unseen-00004.json").write_text("{}")
+    assert main(["draw", "--split", SPLIT, "--episode", "4", "--store", str(tmp_path), "--no-browser"]) == 2
+    err = capsys.readouterr().err
+    assert "a sketch for val_unseen-00004 is already stored" in err and "pass --overwrite" in err
