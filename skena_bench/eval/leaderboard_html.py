@@ -86,13 +86,13 @@ def _table(rows: pd.DataFrame, labels: pd.Series, first: str, splits: list[str])
 
 
 def bar_chart(split: str, runs: pd.DataFrame, labels: dict[str, str]) -> str:
-    """Inline SVG: SR and SPL (percent) of each agent on ``split``, with 95 % interval whiskers."""
-    rows = runs[runs["split"] == split]
-    width, height, left, bottom, top = 460, 60 + 26 * max(len(rows), 1), 190, 30, 24
+    """Inline SVG: SR and SPL (percent) of each agent on ``split``, best SR first, with 95 % interval whiskers."""
+    rows = runs[runs["split"] == split].sort_values("SR", ascending=False, kind="stable")
+    width, height, left, bottom, top = 560, 60 + 26 * max(len(rows), 1), 230, 30, 24
     scale = (width - left - 20) / 100.0
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" '
              f'aria-label="SR and SPL on {_esc(split)}">',
-             f'<text x="{left}" y="16" font-size="13" font-weight="bold">{_esc(split)}: SR (dark) and SPL '
+             f'<text x="4" y="16" font-size="13" font-weight="bold">{_esc(split)}: SR (dark) and SPL '
              '(light), % with 95 % CI</text>']  # fmt: skip
     for k, (_, row) in enumerate(rows.iterrows()):
         y = top + 26 * k
@@ -131,7 +131,7 @@ def success_by_distance(files: list[str]) -> tuple[np.ndarray, np.ndarray]:
 
 def distance_chart(series: list[tuple[str, np.ndarray, np.ndarray]]) -> str:
     """Inline SVG: SR (%) against geodesic distance, one line per agent."""
-    width, height, left, right, top, bottom = 560, 300, 50, 170, 30, 40
+    width, height, left, right, top, bottom = 660, 300, 50, 250, 30, 40
     plot_w, plot_h = width - left - right, height - top - bottom
     centres = [(a + b) / 2 for a, b in zip(DISTANCE_BINS[:-1], DISTANCE_BINS[1:])]
     span = DISTANCE_BINS[-1] - DISTANCE_BINS[0]

@@ -126,8 +126,8 @@ PAGE = """<!DOCTYPE html>
 body { font-family: system-ui, sans-serif; margin: 1.5em; }
 .views { display: flex; gap: 1.5em; align-items: flex-start; }
 img { image-rendering: pixelated; border: 1px solid #999; }
-#depth, #rgb { width: 384px; height: 384px; }
-#sketch { width: 384px; height: 384px; }
+#depth, #rgb, #sketch { width: 360px; height: 360px; }
+figure { margin: 0; }
 button { font-size: 1.1em; margin: 0.2em; padding: 0.4em 0.9em; }
 #summary img { max-width: 900px; }
 </style></head><body>
@@ -137,7 +137,7 @@ button { font-size: 1.1em; margin: 0.2em; padding: 0.4em 0.9em; }
   <figure><img id="sketch" alt="sketch"><figcaption>the sketch (blue: you at the start, purple: the goal)
   </figcaption></figure>
   <figure><img id="depth" alt="depth"><figcaption>your depth camera (near is bright)</figcaption></figure>
-  <figure><img id="rgb" alt="rgb" hidden><figcaption></figcaption></figure>
+  <figure id="rgbview" hidden><img id="rgb" alt="rgb"><figcaption>your colour camera</figcaption></figure>
 </div>
 <p>Keys: <b>W</b> forward 0.25 m, <b>A</b> turn left 30&deg;, <b>D</b> turn right 30&deg;, <b>Space</b> STOP (say you
 are there).</p>
@@ -171,7 +171,7 @@ function refresh() {
       document.getElementById("sketch").src = "data:image/png;base64," + o.sketch;
       document.getElementById("depth").src = "data:image/png;base64," + o.depth;
       var rgb = document.getElementById("rgb");
-      if (o.rgb) { rgb.src = "data:image/png;base64," + o.rgb; rgb.hidden = false; }
+      if (o.rgb) { rgb.src = "data:image/png;base64," + o.rgb; document.getElementById("rgbview").hidden = false; }
       status.textContent = "episode " + o.episode_id + ", step " + o.step + " of " + o.max_steps;
       waiting = !o.answered;
     } else {
