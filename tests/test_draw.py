@@ -92,3 +92,49 @@ def test_bad_episodes_and_stored_sketches_are_refused_with_what_to_do(tmp_path, 
     assert main(["draw", "--split", SPLIT, "--episode", "4", "--store", str(tmp_path), "--no-browser"]) == 2
     err = capsys.readouterr().err
     assert "a sketch for val_unseen-00004 is already stored" in err and "pass --overwrite" in err
+
+
+SEES_INK = '''
+class SeesInk:
+    """STOP at once when the sketch's top-left corner is inked (the drawn sketch), else walk."""
+    name = "sees-ink"
+    version = "1"
+
+    def reset(self, start):
+        pass
+
+    def act(self, observation):
+        return 0 if observation["sketch"][:8, :8].mean() < 128 else 1
+'''
+
+
+def test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings(tmp_path):
+    from skena_bench.eval.leaderboard import write_leaderboard
+    from skena_bench.eval.runner import EvalConfig, RunError, run_eval
+    from skena_bench.web.draw import save
+
+    store = tmp_path / "drawn"
+    corner = pen((0, 0), (40, 0), (40, 40), (0, 40), width=64)  # ink over the paper's top-left corner
+    for episode in ("5", "2"):
+        save(prepare(SPLIT, episode, store), Drawing(strokes=[corner]))
+    agent = tmp_path / "sees_ink.py"
+    agent.write_text(SEES_INK)
+    config = EvalConfig(agent=f"{agent}:SeesInk", split=SPLIT, out=str(tmp_path / "r.json"), resolution=32,
+                        user_sketches=str(store))  # fmt: skip
+    results, path = run_eval(config, progress=False)
+    assert [r["index"] for r in results["episodes"]] == [2, 5]
+    assert all(r["steps"] == 1 and r["called_stop"] for r in results["episodes"])  # each saw its drawing
+    block = results["run"]["user_sketches"]
+    assert block["store"] == str(store) and block["episodes"] == 2 and len(block["sha256"]) == 64
+    shipped = run_eval(EvalConfig(agent=f"{agent}:SeesInk", split=SPLIT, episodes=1, resolution=32,
+                                  out=str(tmp_path / "shipped.json")), progress=False)[0]  # fmt: skip
+    assert shipped["episodes"][0]["steps"] > 1  # the shipped sketch has a blank corner
+    _, md, board = write_leaderboard([path], tmp_path / "lb")
+    assert list(board["status"]) == ["user sketches"] and "Listed apart, not ranked" in md.read_text()
+    for bad, message in ((dict(user_sketches=str(tmp_path / "none")), "no such directory"),
+                         (dict(user_sketches=str(tmp_path)), "no user sketches for val_unseen_low"),
+                         (dict(user_sketches=str(store), split="train"), "choose one of"),
+                         (dict(user_sketches=str(store), episodes=3), "outside 1..2 for val_unseen_low (the episodes "
+                                                                      "with a user sketch")):  # fmt: skip
+        with pytest.raises(RunError, match=message.replace("(", r"\(").replace(".", r"\.")):
+            run_eval(EvalConfig(**{**config.__dict__, "out": str(tmp_path / "x.json"), **bad}), progress=False)

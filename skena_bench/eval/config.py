@@ -62,6 +62,10 @@ class EvalConfig:
     """The sketch-shuffle control (SPEC section 7): each episode is played in its own scene, start and goal, but
     shown the sketch of another episode of the same split (a fixed derangement, see ``env.sketch_derangement``).
     The results file records it, and the leaderboard lists such runs apart as controls, never ranked."""
+    user_sketches: str | None = None
+    """Play only the episodes of a val split that have a user sketch stored in this directory (by ``skena-bench
+    draw`` or ``sketch import``), each shown that sketch. The results file records the sketches' sha256, and the
+    leaderboard lists such runs apart as "user sketches", never ranked."""
     backend: str = "local"
     """Where the episodes are played: local (worker processes on this machine) or ray (one Ray task per worker's
     quota, on this machine or a cluster; needs pip install skena-bench[ray]). The results are the same."""
@@ -74,7 +78,7 @@ class EvalConfig:
         if self.out:
             return Path(self.out)
         safe = Path(self.agent.rpartition(":")[2] or self.agent).stem.replace("/", "_")
-        control = "_sketch-shuffle" if self.sketch_shuffle else ""
+        control = "_sketch-shuffle" if self.sketch_shuffle else "_user-sketches" if self.user_sketches else ""
         return Path("results") / f"{safe}_{self.split}{control}.json"
 
     def identity(self) -> dict[str, Any]:
@@ -91,6 +95,7 @@ class EvalConfig:
             "checkpoint": self.checkpoint,
             "data": self.data,
             "sketch_shuffle": self.sketch_shuffle,
+            "user_sketches": self.user_sketches,
         }
 
     def check(self) -> None:
@@ -101,6 +106,16 @@ class EvalConfig:
                 f"--sketch-shuffle with --split {self.split}: the control swaps the shipped sketches of a val split; "
                 f"choose one of {', '.join(VAL_SPLITS)}"
             )
+        if self.user_sketches is not None:
+            if self.split not in VAL_SPLITS:
+                raise RunError(f"--user-sketches with --split {self.split}: user sketches replace the shipped "
+                               f"sketches of a val split; choose one of {', '.join(VAL_SPLITS)}")  # fmt: skip
+            if self.sketch_shuffle:
+                raise RunError("--user-sketches with --sketch-shuffle: the control shuffles the shipped sketches; "
+                               "run the two apart")  # fmt: skip
+            if not Path(self.user_sketches).is_dir():
+                raise RunError(f"--user-sketches {self.user_sketches}: no such directory; store drawings in it with "
+                               "`skena-bench draw --store DIR` or `skena-bench sketch import --store DIR`")  # fmt: skip
         if not _is_int(self.workers) or self.workers < 1:
             raise RunError(f"--workers {self.workers!r}: give a whole number of at least 1")
         if not _is_int(self.seed) or self.seed < 0:

@@ -218,6 +218,7 @@ def play_quota(
         rgb=config.task().rgb,
         data=config.data,
         sketch_shuffle=config.sketch_shuffle,
+        user_sketches=config.user_sketches,
     )
     try:
         agent, info = make_agent(config.agent, config.checkpoint)

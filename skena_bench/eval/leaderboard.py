@@ -43,6 +43,8 @@ RANKED, PARTIAL, MODIFIED = "ranked", "partial", "modified data"
 CONTROL = "sketch-shuffle control"
 """The status of a complete sketch-shuffle run on unmodified data: a control, listed apart, never ranked (a partial
 or modified-data control keeps that status; its ``sketch_shuffle`` column says it is a control)."""
+USER_SKETCHES = "user sketches"
+"""The status of a run on user-drawn sketches (``run.user_sketches``): its own subset of a split, never ranked."""
 CONTROL_LABEL = " [sketch-shuffle]"
 """Appended to the label of every sketch-shuffle row in the Markdown."""
 BUILTIN_DISTRIBUTION = "skena-bench"
@@ -126,10 +128,12 @@ def sketch_shuffled(r: ResultsFile) -> bool:
 
 
 def _status(r: ResultsFile, complete: bool) -> str:
-    """RANKED, CONTROL, PARTIAL or MODIFIED: data that did not match its manifest outranks completeness, and a
-    complete sketch-shuffle run is a control, not a ranked result."""
+    """RANKED, CONTROL, USER_SKETCHES, PARTIAL or MODIFIED: data that did not match its manifest outranks
+    completeness, a run on user sketches is its own subset, and a complete sketch-shuffle run is a control."""
     if not r["dataset"]["comparable"]:
         return MODIFIED
+    if r["run"].get("user_sketches"):
+        return USER_SKETCHES
     if not complete:
         return PARTIAL
     return CONTROL if sketch_shuffled(r) else RANKED

@@ -158,6 +158,43 @@ def _resume_mismatch(found: dict[str, Any], expected: dict[str, Any]) -> str:
     return "; ".join(diffs)
 
 
+def _selected_episodes(config: EvalConfig, view) -> tuple[list[int], dict[str, Any] | None]:
+    """The split indices the run plays, in order, and with ``--user-sketches`` the results file's record of them.
+
+    All of the split, or only the episodes with a stored user sketch; then its first ``--episodes`` N.
+    """
+    import hashlib
+
+    from skena_bench.sketch.user import stored_user_sketches
+
+    total = len(view)
+    user_block = None
+    if config.user_sketches is None:
+        selected = list(range(total))
+    else:
+        stored = stored_user_sketches(config.user_sketches, config.split)
+        index = {e.episode_id: i for i, e in enumerate(view.episodes)}
+        if not stored:
+            store, split = config.user_sketches, config.split
+            raise RunError(f"no user sketches for {split} in {store}; draw some with "
+                           f"`skena-bench draw --split {split} --episode N --store {store}`")  # fmt: skip
+        strangers = sorted(set(stored) - set(index))
+        if strangers:
+            raise RunError(f"{Path(config.user_sketches) / config.split} holds sketches of {len(strangers)} episodes "
+                           f"that {config.split} does not have ({', '.join(strangers[:3])}); remove them")  # fmt: skip
+        selected = sorted(index[e] for e in stored)
+    if config.episodes is not None:
+        if not 1 <= config.episodes <= len(selected):
+            which = f" (the episodes with a user sketch in {config.user_sketches})" if config.user_sketches else ""
+            raise RunError(f"--episodes {config.episodes} is outside 1..{len(selected)} for {config.split}{which}")
+        selected = selected[: config.episodes]
+    if config.user_sketches is not None:
+        ids = [view.episodes[i].episode_id for i in selected]
+        digest = hashlib.sha256("".join(f"{e} {stored[e]}\n" for e in ids).encode()).hexdigest()
+        user_block = {"store": str(config.user_sketches), "episodes": len(selected), "sha256": digest}
+    return selected, user_block
+
+
 def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Path]:
     """Evaluate; (results, path). Raises RunError when the run cannot start or stopped early."""
     config.check()
@@ -165,9 +202,8 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
     dataset = Dataset(config.data)
     view = dataset.split(config.split)
     total = len(view)
-    n = total if config.episodes is None else config.episodes
-    if not 1 <= n <= total:
-        raise RunError(f"--episodes {config.episodes} is outside 1..{total} for {config.split}")
+    selected, user_block = _selected_episodes(config, view)
+    n = len(selected)
     if dataset.manifest.task_version != TASK_VERSION:
         raise RunError(
             f"{dataset.version} was built for task v{dataset.manifest.task_version}, this is v{TASK_VERSION}"
@@ -186,6 +222,8 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
     path = config.results_path()
     _check_output(path)
     identity = {**config.identity(), "agent_code": agent_info.code_identity(), "split_hash": data_check.split_hash}
+    if user_block is not None:  # a drawing changed or added since the run began makes it another run
+        identity["user_sketches_sha256"] = user_block["sha256"]
     with output_lock(path):
         if path.exists() and not config.overwrite:
             raise RunError(f"{path} already exists; pass --overwrite to replace it or --out to write elsewhere")
@@ -194,8 +232,9 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         if done:
             if not config.resume:
                 raise RunError(f"a partial run is saved in {side}; pass --resume to continue it, or delete the file")
-            # a sidecar written before sketch_shuffle and rgb existed holds normal depth-only episodes
-            found = {"sketch_shuffle": False, "rgb": False, **header["header"]} if header else None
+            # a sidecar written before sketch_shuffle, rgb and user_sketches existed holds plain depth-only episodes
+            old = {"sketch_shuffle": False, "rgb": False, "user_sketches": None}
+            found = {**old, **header["header"]} if header else None
             if found is None or found != identity:
                 what = _resume_mismatch(found, identity) if found else "it has no header"
                 raise RunError(
@@ -208,7 +247,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         started = header["start_time"] if header else datetime.now(timezone.utc).isoformat()
         if header is None:
             append_line(side, {"header": identity, "start_time": started})
-        records = _play(config, backend, view, n, done, side, agent_info, progress)
+        records = _play(config, backend, view, selected, done, side, agent_info, progress)
         results = ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
@@ -237,6 +276,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
                 allow_modified_data=config.allow_modified_data,
                 backend=config.backend,
                 sketch_shuffle=config.sketch_shuffle,
+                **({"user_sketches": user_block} if user_block is not None else {}),
             ),
             environment=_environment(),
             start_time=started,
@@ -254,18 +294,20 @@ def _play(
     config: EvalConfig,
     backend: Backend,
     view,
-    n: int,
+    selected: list[int],
     done: list[EpisodeRecord],
     side: Path,
     agent_info: AgentInfo,
     progress: bool,
 ) -> list[EpisodeRecord]:
-    """Play the split's first ``n`` episodes not yet in the sidecar (``done``); every record, in split order."""
-    done = [r for r in done if r["index"] < n]
+    """Play the ``selected`` episodes not yet in the sidecar (``done``); every record, in split order."""
+    chosen = set(selected)
+    done = [r for r in done if r["index"] in chosen]
     finished = {r["index"] for r in done}
-    pending = [i for i in range(n) if i not in finished]
+    pending = [i for i in selected if i not in finished]
     records = list(done)
-    bar = tqdm(total=n, initial=len(done), desc=f"{agent_info.name} on {config.split}", unit="ep", disable=not progress)
+    bar = tqdm(total=len(selected), initial=len(done), desc=f"{agent_info.name} on {config.split}", unit="ep",
+               disable=not progress)  # fmt: skip
 
     def on_record(record: EpisodeRecord) -> None:
         records.append(record)

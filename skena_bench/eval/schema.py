@@ -110,6 +110,7 @@ class _RunOptional(TypedDict, total=False):
     migrated_from: int  # schema_version the file was migrated from (pre-release files)
     backend: str  # where the episodes were played (local, ...)
     sketch_shuffle: bool  # the sketch-shuffle control: each episode shown another episode's sketch; absent: false
+    user_sketches: dict[str, Any]  # only episodes with a user sketch, shown it: {"store", "episodes", "sha256"}
 
 
 class RunBlock(_RunOptional):

@@ -162,6 +162,26 @@ def import_user_sketch(
     return meta_path
 
 
+def stored_user_sketches(store: str | Path, split: str) -> dict[str, str]:
+    """{episode id: sha256 of its stored sketch image} for every user sketch of ``split`` in ``store``."""
+    import hashlib
+
+    found = {}
+    folder = Path(store) / split
+    for meta_path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        try:
+            meta = json.loads(meta_path.read_text())
+        except (OSError, ValueError):
+            continue
+        if not isinstance(meta, dict) or "episode_id" not in meta or "sketch_file" not in meta:
+            continue  # the strokes of a drawing, or a file that is not a stored sketch's metadata
+        image = meta_path.parent / meta["sketch_file"]
+        if not image.is_file():
+            raise MarkerError(f"user sketch image for {meta['episode_id']} is missing beside {meta_path}")
+        found[meta["episode_id"]] = hashlib.sha256(image.read_bytes()).hexdigest()
+    return found
+
+
 def load_user_sketch(store: str | Path, split: str, episode_id: str) -> tuple[np.ndarray, dict] | None:
     """(RGB image, metadata) of a stored user sketch for the episode, or None when there is none."""
     safe = file_stem(episode_id)
