@@ -82,6 +82,8 @@ def test_drawing_from_views_serves_frames_and_never_the_layout(tmp_path):
     up, right = task.start[1] - task.goal[1], task.goal[0] - task.start[0]
     assert np.isclose(np.arctan2(up, right), np.arctan2(forward, -left), atol=1e-6)
     assert all(0 < v < CANVAS for v in (*task.start, *task.goal))
+    depth_only = prepare(SPLIT, "0", tmp_path / "fast", from_views=True, renderer="fast", resolution=32)
+    assert len(depth_only.frames) == len(task.frames) and depth_only.frames[0]["rgb"] is None  # fast draws no RGB
 
 
 def test_bad_episodes_and_stored_sketches_are_refused_with_what_to_do(tmp_path, capsys):

@@ -76,6 +76,11 @@ def test_a_played_episode_is_a_results_file_and_the_layout_is_shown_only_after_i
     assert results["agent"]["name"] == "human" and results["agent"]["privileged"] is False
     assert load_results(path)["agent"]["spec"] == "human"  # the file validates as any results file
     assert seen["last"]["steps"] == 3 and seen["picture"] == 200
+    from skena_bench.eval.leaderboard import write_leaderboard
+
+    _, _, board = write_leaderboard([path], tmp_path / "lb")  # the leaderboard takes it: one episode, so partial
+    assert list(board["agent"]) == ["human"] and list(board["status"]) == ["partial"]
+    assert not bool(board["privileged"].iloc[0])
 
 
 def test_the_human_agent_outside_play_says_how_to_play(monkeypatch):

@@ -192,10 +192,13 @@ def layout_reference(scene: Scene, episode: Episode, view: View, task: DrawTask)
 
 
 def walkthrough(split: str, index: int, data: str | None, renderer: str, resolution: int, max_frames: int):
-    """The frames the shortest-path expert sees from the start to the goal: [{"depth": b64, "rgb": b64 | None}]."""
+    """The frames the shortest-path expert sees from the start to the goal: [{"depth": b64, "rgb": b64 | None}]
+    (RGB where ``renderer`` draws it)."""
     from skena_bench.env import SkeNaEnv
+    from skena_bench.sim.renderer import renderer_class
 
-    env = SkeNaEnv(split=split, renderer=renderer, resolution=resolution, rgb=True, data=data, expert_labels=True)
+    rgb = renderer_class(renderer).supports_rgb  # depth alone with a depth-only renderer
+    env = SkeNaEnv(split=split, renderer=renderer, resolution=resolution, rgb=rgb, data=data, expert_labels=True)
     try:
         obs, info = env.reset(options={"episode_index": index})
         frames = []
