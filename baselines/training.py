@@ -43,6 +43,22 @@ def save_atomic(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
+def ship_half(saved: dict[str, Any], meta: dict[str, Any], out: Path, run: Path, curve: Path,
+              plot_curve: Callable[[list[dict[str, str]], Path], Any]) -> Path:  # fmt: skip
+    """Write a trained model as shipped: its float16 weights (half the size; agents compute in float32) with
+    ``meta``, and its training curve redrawn from ``run/log.csv`` by the trainer's own ``plot_curve``, so every
+    shipped curve is drawn by the same code. Returns ``out``."""
+    import csv
+
+    out.parent.mkdir(parents=True, exist_ok=True)
+    half = {k: (v.half() if v.is_floating_point() else v) for k, v in saved["model"].items()}
+    torch.save({"config": saved["config"], "model": half, "meta": meta}, out)
+    if (run / "log.csv").is_file():
+        with (run / "log.csv").open() as f:
+            plot_curve(list(csv.DictReader(f)), curve)
+    return out
+
+
 class Log:
     """``log.csv``: one row per update with the columns ``FIELDS`` (a trainer's subclass names its own)."""
 

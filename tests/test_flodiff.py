@@ -180,6 +180,22 @@ def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_pa
     assert again["episodes"][0]["steps"] == record["steps"]  # sampling is seeded per episode
 
 
+def test_an_exported_checkpoint_is_float16_with_its_stop_rule_and_the_agent_plays_it(trained, tmp_path):
+    from skena_baselines.flodiff.agent import FloDiffAgent
+    from skena_baselines.flodiff.export import export
+
+    straight, _ = trained
+    out = export(straight, stop_distance=0.75, replan_every=6, weights=tmp_path / "weights")
+    shipped = torch.load(out, weights_only=True)
+    trained_model = torch.load(straight / "model.pt", weights_only=True)["model"]
+    assert all(v.dtype == torch.float16 for v in shipped["model"].values() if v.is_floating_point())
+    assert shipped["model"].keys() == trained_model.keys()
+    assert shipped["meta"]["stop_distance"] == 0.75 and shipped["meta"]["replan_every"] == 6
+    assert (tmp_path / "weights" / "flodiff_curve.png").stat().st_size > 0  # redrawn from the run's log
+    agent = FloDiffAgent(checkpoint=str(out))
+    assert agent.stop_distance == 0.75 and agent.replan_every == 6
+
+
 def observation(pose, size: int = 64, sketch: int = 128) -> dict[str, np.ndarray]:
     return {
         "depth": np.full((size, size, 1), 2.0, np.float32),

@@ -90,12 +90,20 @@ def test_the_human_agent_outside_play_says_how_to_play(monkeypatch):
 
 
 def play_cli(out, port: int, *extra: str):
+    import signal
     import subprocess
     import sys
 
     cmd = [sys.executable, "-m", "skena_bench.cli", "play", "--split", "val_unseen_high", "--episodes", "2",
            "--resolution", "32", "--port", str(port), "--no-browser", "--out", str(out), *extra]  # fmt: skip
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True)
+
+    # Ctrl-C is how a person stops play, so the test sends SIGINT. A shell that started this run in the background
+    # may have set SIGINT to be ignored, which children inherit (and Python then installs no handler): undo that.
+    def default_sigint() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True, text=True,
+                            preexec_fn=default_sigint)  # fmt: skip
 
 
 def wait_until_up(client, url: str, process, timeout: float = 120.0) -> None:
@@ -155,7 +163,12 @@ def test_a_killed_play_server_loses_no_finished_episode_and_resume_plays_the_res
                 time.sleep(0.2)
     finally:
         os.killpg(second.pid, signal.SIGINT)  # the page stays up after the last episode until Ctrl-C
-        second.wait(60)
+        try:
+            second.wait(60)
+        finally:
+            if second.poll() is None:
+                os.killpg(second.pid, signal.SIGKILL)
+    assert second.returncode == 0, second.stderr.read()
     results = load_results(out)
     assert [r["episode_id"] for r in results["episodes"]] == [ep1, ep2]
     assert results["episodes"][0] == kept[0]  # episode 1 exactly as it was recorded before the kill

@@ -229,6 +229,23 @@ def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_pa
     assert again["episodes"][0]["steps"] == record["steps"]  # the policy samples from a per-episode seed
 
 
+def test_an_exported_checkpoint_is_float16_for_its_agent_only(trained, tmp_path):
+    from skena_baselines.skenavigator.export import export
+
+    from tests.conftest import evaluate
+
+    straight, _ = trained
+    out = export(straight, "skenavigator", stop_threshold=0.3, weights=tmp_path / "weights")
+    shipped = torch.load(out, weights_only=True)
+    assert all(v.dtype == torch.float16 for v in shipped["model"].values() if v.is_floating_point())
+    assert shipped["meta"]["stop_threshold"] == 0.3 and (tmp_path / "weights" / "skenavigator_curve.png").is_file()
+    results = evaluate(tmp_path, agent="skenavigator", checkpoint=str(out), episodes=1, renderer="fast",
+                       resolution=None)  # fmt: skip
+    assert results["episodes"][0]["error"] is None
+    with pytest.raises(SystemExit, match="trained variant 'full'; the agent 'skenavigator-depth' plays 'depth'"):
+        export(straight, "skenavigator-depth", weights=tmp_path / "other")
+
+
 def test_an_agent_refuses_a_checkpoint_of_another_variant_or_no_checkpoint(trained, tmp_path):
     from skena_baselines.skenavigator.agent import SkeNavigatorDepthAgent
 

@@ -8,26 +8,20 @@ The shipped file is what the committed results were measured with: evaluate afte
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
 import torch
 from skena_baselines.flodiff.agent import WEIGHTS
 from skena_baselines.flodiff.train import plot_curve
+from skena_baselines.training import ship_half
 
 
 def export(run: Path, stop_distance: float, replan_every: int, weights: Path = WEIGHTS) -> Path:
     saved = torch.load(run / "model.pt", map_location="cpu", weights_only=True)
-    weights.mkdir(parents=True, exist_ok=True)
-    half = {k: (v.half() if v.is_floating_point() else v) for k, v in saved["model"].items()}
     meta = {**saved["meta"], "stop_distance": float(stop_distance), "replan_every": int(replan_every)}
     meta["args"] = json.loads((run / "model.json").read_text())["args"]
-    out = weights / "flodiff.pt"
-    torch.save({"config": saved["config"], "model": half, "meta": meta}, out)
-    with (run / "log.csv").open() as f:
-        plot_curve(list(csv.DictReader(f)), weights / "flodiff_curve.png")
-    return out
+    return ship_half(saved, meta, weights / "flodiff.pt", run, weights / "flodiff_curve.png", plot_curve)
 
 
 def main(argv: list[str] | None = None) -> int:

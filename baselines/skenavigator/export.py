@@ -9,12 +9,12 @@ committed results were measured with, so evaluate after exporting, never before.
 from __future__ import annotations
 
 import argparse
-import csv
 from pathlib import Path
 
 import torch
 from skena_baselines.skenavigator.agent import WEIGHTS
 from skena_baselines.skenavigator.train import plot_curve
+from skena_baselines.training import ship_half
 
 AGENTS = {"skenavigator": "full", "skenavigator-map": "map", "skenavigator-depth": "depth", "skenavigator-rgbd": "rgbd"}
 
@@ -24,17 +24,10 @@ def export(run: Path, agent: str, stop_threshold: float | None = None, weights: 
     variant = saved["meta"]["variant"]
     if AGENTS[agent] != variant:
         raise SystemExit(f"{run} trained variant {variant!r}; the agent {agent!r} plays {AGENTS[agent]!r}")
-    weights.mkdir(parents=True, exist_ok=True)
-    half = {k: (v.half() if v.is_floating_point() else v) for k, v in saved["model"].items()}
-    out = weights / f"{agent}.pt"
     meta = dict(saved["meta"])
     if stop_threshold is not None:
         meta["stop_threshold"] = float(stop_threshold)
-    torch.save({"config": saved["config"], "model": half, "meta": meta}, out)
-    if (run / "log.csv").is_file():  # redrawn from the log, so every shipped curve is drawn by the same code
-        with (run / "log.csv").open() as f:
-            plot_curve(list(csv.DictReader(f)), weights / f"{agent}_curve.png")
-    return out
+    return ship_half(saved, meta, weights / f"{agent}.pt", run, weights / f"{agent}_curve.png", plot_curve)
 
 
 def main(argv: list[str] | None = None) -> int:
