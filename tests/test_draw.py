@@ -140,3 +140,16 @@ def test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings
                                                                       "with a user sketch")):  # fmt: skip
         with pytest.raises(RunError, match=message.replace("(", r"\(").replace(".", r"\.")):
             run_eval(EvalConfig(**{**config.__dict__, "out": str(tmp_path / "x.json"), **bad}), progress=False)
+
+
+def test_a_page_on_a_port_in_use_is_refused_instead_of_waiting_forever(tmp_path):
+    import socket
+
+    from skena_bench.web.play import start_server
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        with pytest.raises(UserError, match=f"could not serve on 127.0.0.1:{port} .*pass --port"):
+            start_server(make_app(prepare(SPLIT, "1", tmp_path)), "127.0.0.1", port, "test-server")

@@ -122,11 +122,13 @@ def import_user_sketch(
     heading_degrees: float | None = None,
     size: int = 256,
     keep_original: bool = False,
+    extra: dict | None = None,
 ) -> Path:
     """Store a person's sketch for an episode: squared onto white paper, markers found, ``size`` pixels a side.
 
     ``size`` is the sketch size the env shows (its default, 256); with ``keep_original`` the file
-    as given is copied beside the stored sketch. Returns the path of the stored metadata.
+    as given is copied beside the stored sketch. ``extra`` adds fields to the stored metadata (over its own
+    ``source``, say). Returns the path of the stored metadata.
     """
     if not 16 <= size <= 1024:
         raise MarkerError(f"size={size} must lie in 16..1024, like the env's sketch_size")
@@ -157,6 +159,7 @@ def import_user_sketch(
         original = out / f"{safe}.original{path.suffix.lower()}"
         shutil.copyfile(path, original)
         meta["original_file"] = original.name
+    meta.update(extra or {})
     meta_path = out / f"{safe}.json"
     meta_path.write_text(json.dumps(meta, indent=1) + "\n")
     return meta_path

@@ -31,7 +31,7 @@ from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers
 from skena_bench.sketch.topdown import View, draw_layout
-from skena_bench.web.play import depth_image, png_base64
+from skena_bench.web.play import depth_image, png_base64, png_bytes, start_server
 
 CANVAS = 512
 """Side of the drawing canvas in pixels (the stored sketch is resized to the env's sketch size)."""
@@ -79,11 +79,20 @@ class DrawTask:
     def meta_path(self) -> Path:
         return self.store / self.split / f"{file_stem(self.episode.episode_id)}.json"
 
+    @property
+    def mode(self) -> str:
+        """What the person draws from: "views" or "layout"."""
+        return "views" if self.from_views else "layout"
+
+    def draw_markers(self, image: np.ndarray) -> None:
+        """The start and goal markers, where this task places them, onto ``image`` (RGB, canvas-sized)."""
+        draw_markers(image, np.asarray(self.start), self.heading, np.asarray(self.goal), MarkerStyle())
+
 
 def canvas_with_markers(task: DrawTask, size: int = CANVAS) -> np.ndarray:
     """White paper with the system's start and goal markers (RGB)."""
     paper = np.full((size, size, 3), 255, dtype=np.uint8)
-    draw_markers(paper, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    task.draw_markers(paper)
     return paper
 
 
@@ -105,7 +114,7 @@ def render_drawing(task: DrawTask, drawing: Drawing, size: int = CANVAS) -> np.n
             cv2.circle(paper, tuple(int(v) for v in pts[0]), max(1, width // 2) * 16, color, -1, cv2.LINE_AA, shift=4)
         else:
             cv2.polylines(paper, [pts.reshape(-1, 1, 2)], False, color, width, cv2.LINE_AA, shift=4)
-    draw_markers(paper, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    task.draw_markers(paper)
     return paper
 
 
@@ -187,7 +196,7 @@ def layout_reference(scene: Scene, episode: Episode, view: View, task: DrawTask)
     cols, rows = view.px(route[:, 0], route[:, 1]) if len(route) else (np.zeros(0), np.zeros(0))
     for k in range(0, len(cols), 3):
         cv2.circle(img, (int(round(float(cols[k]))), int(round(float(rows[k])))), 2, (235, 140, 40), -1, cv2.LINE_AA)
-    draw_markers(img, np.asarray(task.start), task.heading, np.asarray(task.goal), MarkerStyle())
+    task.draw_markers(img)
     return img
 
 
@@ -224,28 +233,18 @@ def save(task: DrawTask, drawing: Drawing, sketch_size: int = 256) -> Path:
     out = task.store / task.split
     out.mkdir(parents=True, exist_ok=True)
     stem = file_stem(task.episode.episode_id)
+    strokes = out / f"{stem}.strokes.json"
     with tempfile.TemporaryDirectory(dir=out) as tmp:
         drawn = Path(tmp) / f"{stem}.drawn.png"
         cv2.imwrite(str(drawn), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
         meta_path = import_user_sketch(drawn, task.store, task.split, task.episode.episode_id,
                                        heading_degrees=math.degrees(task.heading), size=sketch_size,
-                                       keep_original=True)  # fmt: skip
-    meta = json.loads(meta_path.read_text())
-    strokes = out / f"{stem}.strokes.json"
-    strokes.write_text(json.dumps({"canvas": CANVAS, "mode": "views" if task.from_views else "layout",
+                                       keep_original=True, extra={"source": "skena-bench draw",
+                                       "drawn_from": task.mode, "strokes_file": strokes.name})  # fmt: skip
+    strokes.write_text(json.dumps({"canvas": CANVAS, "mode": task.mode,
                                    "strokes": [s.model_dump() for s in drawing.strokes]}) + "\n")  # fmt: skip
-    meta.update(source="skena-bench draw", drawn_from="views" if task.from_views else "layout",
-                strokes_file=strokes.name)  # fmt: skip
-    meta_path.write_text(json.dumps(meta, indent=1) + "\n")
     task.saved.append(str(meta_path))
     return meta_path
-
-
-def _png(image: np.ndarray) -> bytes:
-    bgr = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
-    ok, data = cv2.imencode(".png", bgr)
-    assert ok
-    return data.tobytes()
 
 
 def make_app(task: DrawTask):
@@ -264,18 +263,18 @@ def make_app(task: DrawTask):
     @app.get("/api/info")
     def info() -> dict[str, Any]:
         return {"episode_id": task.episode.episode_id, "split": task.split, "canvas": CANVAS,
-                "mode": "views" if task.from_views else "layout", "frames": len(task.frames),
+                "mode": task.mode, "frames": len(task.frames),
                 "saved": task.saved[-1] if task.saved else None}  # fmt: skip
 
     @app.get("/markers.png")
     def markers() -> Response:
-        return Response(_png(marker_layer(task)), media_type="image/png")
+        return Response(png_bytes(marker_layer(task)), media_type="image/png")
 
     @app.get("/reference.png")
     def reference() -> Response:
         if task.reference is None:  # drawing from views: the layout is not the person's to see
             raise HTTPException(404, "this session draws from the walk-through only; no layout is shown")
-        return Response(_png(task.reference), media_type="image/png")
+        return Response(png_bytes(task.reference), media_type="image/png")
 
     @app.get("/api/frames")
     def frames() -> list[dict[str, str]]:
@@ -307,19 +306,10 @@ def make_app(task: DrawTask):
 def run_draw(task: DrawTask, host: str = "127.0.0.1", port: int = 8766, open_browser: bool = True, stay: bool = True,
              on_ready=None) -> None:  # fmt: skip
     """Serve the page until Ctrl-C (or, with ``stay=False``, until ``on_ready(url)`` returns)."""
-    import threading
     import time
     import webbrowser
 
-    import uvicorn
-
-    server = uvicorn.Server(uvicorn.Config(make_app(task), host=host, port=port, log_level="warning"))
-    thread = threading.Thread(target=server.run, daemon=True, name="draw-server")
-    thread.start()
-    while not server.started:
-        if not thread.is_alive():
-            raise InvalidArgument(f"could not serve on {host}:{port} (is the port in use? pass --port)")
-        time.sleep(0.05)
+    server, thread = start_server(make_app(task), host, port, "draw-server")
     url = f"http://{host}:{port}/"
     where = "the walk-through" if task.from_views else "the layout"
     print(f"draw {task.episode.episode_id} from {where} at {url}; Save stores it in {task.store} (Ctrl-C stops)",

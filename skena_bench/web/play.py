@@ -12,6 +12,7 @@ episode has ended: the recorder's picture of the walked path over it, with the e
 from __future__ import annotations
 
 import base64
+import contextlib
 import os
 import queue
 from multiprocessing.managers import BaseManager
@@ -22,7 +23,7 @@ import cv2
 import numpy as np
 
 from skena_bench.agents import EpisodeStart
-from skena_bench.errors import UserError
+from skena_bench.errors import InvalidArgument, UserError
 
 ADDRESS_VARIABLE = "SKENA_PLAY_ADDRESS"
 AUTHKEY_VARIABLE = "SKENA_PLAY_AUTHKEY"
@@ -65,13 +66,41 @@ def serve_channel() -> tuple[str, str]:
     return f"{host}:{port}", authkey.hex()
 
 
-def png_base64(image: np.ndarray) -> str:
-    """An RGB or grey uint8 image as a base64 PNG."""
-    if image.ndim == 3 and image.shape[2] == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+def png_bytes(image: np.ndarray) -> bytes:
+    """An RGB, RGBA or grey uint8 image as PNG bytes."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
     ok, data = cv2.imencode(".png", image)
     assert ok
-    return base64.b64encode(data.tobytes()).decode()
+    return data.tobytes()
+
+
+def png_base64(image: np.ndarray) -> str:
+    """An RGB, RGBA or grey uint8 image as a base64 PNG."""
+    return base64.b64encode(png_bytes(image)).decode()
+
+
+def start_server(app, host: str, port: int, name: str):
+    """Serve ``app`` with uvicorn from a daemon thread; (server, thread) once it answers. InvalidArgument when it
+    cannot serve there (the port in use, say) instead of waiting for a server that never starts."""
+    import threading
+    import time
+
+    import uvicorn
+
+    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+
+    def run() -> None:
+        with contextlib.suppress(SystemExit):  # uvicorn exits when it cannot bind (and logs why); reported below
+            server.run()
+
+    thread = threading.Thread(target=run, daemon=True, name=name)
+    thread.start()
+    while not server.started:
+        if not thread.is_alive():
+            raise InvalidArgument(f"could not serve on {host}:{port} (is the port in use? pass --port)")
+        time.sleep(0.05)
+    return server, thread
 
 
 def depth_image(depth: np.ndarray, max_depth: float = 5.0) -> np.ndarray:
@@ -146,8 +175,6 @@ def run_play(
     import time
     import webbrowser
 
-    import uvicorn
-
     from skena_bench.eval.runner import EvalConfig, run_eval, sidecar_path
     from skena_bench.sim.renderer import renderer_class
     from skena_bench.web.server import PlayState, make_app
@@ -161,12 +188,9 @@ def run_play(
                         episode_timeout=0, rgb=renderer_class(renderer).supports_rgb)  # fmt: skip
     config.check()
     state = PlayState(sidecar=sidecar_path(results), records=records, results=results)
-    server = uvicorn.Server(uvicorn.Config(make_app(state), host=host, port=port, log_level="warning"))
+    server, _ = start_server(make_app(state), host, port, "play-server")
     stop = threading.Event()
-    threading.Thread(target=server.run, daemon=True, name="play-server").start()
     threading.Thread(target=state.pump, args=(stop,), daemon=True, name="play-pump").start()
-    while not server.started:
-        time.sleep(0.05)
     url = f"http://{host}:{port}/"
     print(f"play at {url} (Ctrl-C stops; --resume continues where it stopped)", flush=True)
     if on_ready is not None:
