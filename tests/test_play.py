@@ -18,12 +18,7 @@ pytest.importorskip("uvicorn")
 
 from skena_bench.eval.schema import load_results  # noqa: E402
 from skena_bench.web.play import HumanAgent, PlayError, run_play  # noqa: E402
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from tests.conftest import free_port  # noqa: E402
 
 
 def wait_for_observation(client, url: str, timeout: float = 60.0) -> dict:
