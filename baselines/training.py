@@ -109,7 +109,7 @@ def play_train_episodes(agent: Any, episodes: int, first: int = 50000, renderer:
     for index in range(first, first + episodes):
         obs, _ = env.reset(seed=index, options={"episode_index": index})
         assert env.episode is not None
-        agent.reset(EpisodeStart(episode=env.episode, seed=index, task=env.task))
+        agent.reset(EpisodeStart(episode_id=env.episode.episode_id, seed=index, task=env.task))
         done = False
         while not done:
             obs, _, terminated, truncated, _ = env.step(agent.act(obs))

@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = forwards = blocked = 0
     for i in range(args.episodes):
         obs, _ = env.reset(options={"episode_index": i})
-        agent.reset(EpisodeStart(episode=env.episode, seed=i, task=env.task))
+        agent.reset(EpisodeStart(episode_id=env.episode.episode_id, seed=i, task=env.task))
         for _ in range(args.max_steps):
             start = time.perf_counter()
             action = agent.act(obs)

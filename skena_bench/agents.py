@@ -1,6 +1,10 @@
 """The agent protocol and the registry that finds agents by name.
 
-An agent is any object with ``reset(start)`` and ``act(observation) -> int``.
+An agent is any object with ``reset(start)`` and ``act(observation) -> int``. The runner plays it in a
+process of its own (``skena_bench.eval.agent_process``), so it receives the observation and the ``EpisodeStart``
+below and nothing else: no env, no episode, no scene. Privileged access (the true pose and map) is granted by
+name, in ``PRIVILEGED_AGENTS``, to agents the maintainers mark; an agent's own ``privileged`` attribute grants
+nothing.
 Agents are found by name among the entry points of the group ``skena_bench.agents``
 (skena-bench's own baselines register there exactly as a user's package would), or
 given as ``package.module:Class`` or ``path/to/file.py:Class``. Nothing is imported
@@ -21,15 +25,20 @@ from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 from skena_bench.config import TaskConfig
-from skena_bench.core import Episode, sha256_file
+from skena_bench.core import sha256_file
 from skena_bench.errors import UserError, did_you_mean
 
 ENTRY_POINT_GROUP = "skena_bench.agents"
+BUILTIN_DISTRIBUTION = "skena-bench"
+"""The distribution whose entry points are skena-bench's own agents."""
+PRIVILEGED_AGENTS = frozenset({"oracle"})
+"""Registered names of the agents granted privileged access, when skena-bench itself registers them. The only
+way to privilege: an attribute on the agent grants nothing, and a maintainer adds a name here."""
 
 
 @dataclass(frozen=True)
 class PrivilegedAccess:
-    """Ground truth beyond odometry, handed only to agents that declare ``privileged = True``."""
+    """Ground truth beyond odometry, handed only to the agents of ``PRIVILEGED_AGENTS``."""
 
     scene: Any
     """The ``Scene`` (true geometry and rooms)."""
@@ -45,14 +54,14 @@ class PrivilegedAccess:
 class EpisodeStart:
     """What an agent learns when an episode starts."""
 
-    episode: Episode
-    """The episode (ids, start and goal; a fair agent reads only ids from it)."""
+    episode_id: str
+    """The episode's id (nothing else of the episode: its start, goal and scene are not the agent's to see)."""
     seed: int
     """Seed for the agent's own generator in this episode (independent of worker assignment)."""
     task: TaskConfig
     """The task's parameters (step, turn, limits, sensors)."""
     privileged: PrivilegedAccess | None = None
-    """Ground truth, for agents that declared ``privileged = True``; None otherwise."""
+    """Ground truth, for the agents of ``PRIVILEGED_AGENTS``; None otherwise."""
 
 
 @runtime_checkable
@@ -88,7 +97,7 @@ class AgentInfo:
     version: str
     """The agent's ``version`` attribute."""
     privileged: bool
-    """Whether it reads ground truth beyond depth, sketch and odometry."""
+    """Whether the registry grants it ground truth beyond depth, sketch and odometry (``is_privileged``)."""
     checkpoint: str | None
     """Checkpoint path, if any."""
     checkpoint_sha256: str | None
@@ -141,16 +150,22 @@ def registered_agents() -> dict[str, str]:
     return out
 
 
+def _is_builtin(eps: list[Any]) -> bool:
+    return any(ep.dist is not None and ep.dist.name == BUILTIN_DISTRIBUTION for ep in eps)
+
+
 def builtin_agents() -> dict[str, bool]:
-    """The agents skena-bench itself registers, by name, with their ``privileged`` flag.
+    """The agents skena-bench itself registers, by name, with whether they are privileged (nothing imported).
 
     A results file that claims one of these names must be that agent: the leaderboard checks it.
     """
-    out = {}
-    for name, eps in _entry_points().items():
-        if any(ep.dist is not None and ep.dist.name == "skena-bench" for ep in eps):
-            out[name] = bool(getattr(load_agent_class(name), "privileged", False))
-    return out
+    return {name: name in PRIVILEGED_AGENTS for name, eps in _entry_points().items() if _is_builtin(eps)}
+
+
+def is_privileged(spec: str) -> bool:
+    """Whether the agent looked up as ``spec`` gets privileged access: a name of ``PRIVILEGED_AGENTS`` that
+    skena-bench itself registers (never a ``module:Class`` or file spec, never by the agent's own say)."""
+    return spec in PRIVILEGED_AGENTS and _is_builtin(_entry_points().get(spec, []))
 
 
 def _load_target(target: str) -> type:
@@ -239,7 +254,7 @@ def make_agent(spec: str, checkpoint: str | None = None) -> tuple[Agent, AgentIn
         name=str(getattr(agent, "name", spec.rpartition(":")[2] or spec)),
         spec=spec,
         version=str(getattr(agent, "version", "unversioned")),
-        privileged=bool(getattr(agent, "privileged", False)),
+        privileged=is_privileged(spec),
         checkpoint=str(ckpt) if ckpt else None,
         checkpoint_sha256=sha256_file(Path(ckpt)) if ckpt and Path(ckpt).is_file() else None,
         distribution=distribution,

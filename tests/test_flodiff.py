@@ -215,7 +215,7 @@ def test_the_agent_stops_on_its_distance_estimate_and_replans_after_a_blocked_st
     straight, _ = trained
     agent = FloDiffAgent(checkpoint=str(straight / "model.pt"))
     episode = Episode("e", "s", (0.0, 0.0), 0.0, (3.0, 0.0), 3.0, 3.0)
-    start = EpisodeStart(episode=episode, seed=3, task=TaskConfig())
+    start = EpisodeStart(episode_id=episode.episode_id, seed=3, task=TaskConfig())
     agent.stop_distance = float("inf")
     agent.reset(start)
     assert agent.act(observation([0, 0, 0])) == STOP

@@ -90,7 +90,7 @@ def scripted_agent(tmp_path, at_step_2: dict[int, str], log: Path | None = None)
         class Agent:
             name = "scripted"
             def reset(self, start):
-                self.index, self.n = int(start.episode.episode_id.split("-")[-1]), 0
+                self.index, self.n = int(start.episode_id.split("-")[-1]), 0
                 if {str(log) if log else ""!r}:
                     with open({str(log)!r}, "a") as f:
                         f.write(f"{{self.index}}\\n")
@@ -108,7 +108,7 @@ def test_a_dead_worker_a_timeout_and_an_agent_error_are_recorded_as_locally(ray,
     local, remote = both_backends(tmp_path, agent=agent, episodes=5, step_timeout=1.0, **FAST)
     assert_same_but_backend(local, remote)
     errors = [r["error"] or "" for r in remote["episodes"]]
-    assert errors[1].startswith("WorkerDied: the worker process exited with code 1 while playing this episode")
+    assert errors[1].startswith("AgentDied: the agent's process exited with code 1 while in act(), at step 2")
     assert errors[2].startswith("Timeout: the agent's act() call at step 2 ran past --step-timeout 1 s")
     assert errors[3].startswith("RuntimeError: lost my marbles")
     assert errors[0] == errors[4] == "" and remote["aggregates"]["errors"] == 3

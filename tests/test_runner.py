@@ -158,7 +158,7 @@ def test_agent_errors_are_recorded_and_the_run_goes_on(tmp_path, capsys):
         class Flaky:
             name = "flaky"
             def reset(self, start):
-                self.index, self.n = int(start.episode.episode_id.split("-")[-1]), 0
+                self.index, self.n = int(start.episode_id.split("-")[-1]), 0
             def act(self, obs):
                 self.n += 1
                 if self.index == 1 and self.n == 3:

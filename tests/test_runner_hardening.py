@@ -32,7 +32,7 @@ def episode_agent(tmp_path, misbehaviour: str, on_episode: int = 1, name="agent.
         class Agent:
             name = "misbehaving"
             def reset(self, start):
-                self.index, self.n = int(start.episode.episode_id.split("-")[-1]), 0
+                self.index, self.n = int(start.episode_id.split("-")[-1]), 0
             def act(self, obs):
                 self.n += 1
                 if self.index == {on_episode} and self.n == 2:
@@ -71,7 +71,7 @@ def test_an_agent_that_kills_its_process_is_recorded_with_the_episode_and_the_ru
     assert main(args) == 3  # finished, with an error recorded
     records = json.loads(out.read_text())["episodes"]
     died = records[1]
-    assert died["error"].startswith("WorkerDied: the worker process exited with code 1 while playing this episode")
+    assert died["error"].startswith("AgentDied: the agent's process exited with code 1 while in act(), at step 2")
     assert died["episode_id"] == "val_unseen-00001" and died["steps"] == 1 and died["success"] == 0.0
     assert [r["error"] is None for r in records] == [True, False, True, True]
     assert "1 episode(s) ended in an agent error" in capsys.readouterr().err

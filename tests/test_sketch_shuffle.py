@@ -130,7 +130,7 @@ def test_an_agent_is_shown_the_partner_sketch_through_the_runner(tmp_path, episo
         class Looker:
             name = "looker"
             def reset(self, start):
-                self.id = start.episode.episode_id
+                self.id = start.episode_id
             def act(self, obs):
                 import json, os
                 with open(os.environ["LOOKER_LOG"], "a") as f:
@@ -156,7 +156,7 @@ def failing_agent(tmp_path) -> str:
         class Fails:
             name = "fails"
             def reset(self, start):
-                self.index = int(start.episode.episode_id.split("-")[-1])
+                self.index = int(start.episode_id.split("-")[-1])
             def act(self, obs):
                 if self.index == 2:
                     raise RuntimeError("boom")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -11,7 +12,7 @@ from skena_bench.config import TaskConfig
 from skena_bench.dataset.splits import VAL_SPLITS, check_split
 from skena_bench.errors import RunError
 from skena_bench.eval.backends import check_backend
-from skena_bench.sim.renderer import RENDERERS
+from skena_bench.sim.renderer import RENDERERS, renderer_class
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,9 @@ class EvalConfig:
     """Seconds one agent.reset or agent.act call may take before the episode is a Timeout error (0: no limit)."""
     episode_timeout: float | None = 600.0
     """Seconds one whole episode may take before it is a Timeout error (0: no limit)."""
+    init_timeout: float | None = 120.0
+    """Seconds the agent's import, construction and warm-up (one reset and act on a blank observation) may take,
+    in each process that builds it, before the run stops with an error (0: no limit)."""
     allow_modified_data: bool = False
     """Run on data that does not match its manifest; the results are then marked not comparable."""
     sketch_shuffle: bool = False
@@ -96,6 +100,10 @@ class EvalConfig:
             "data": self.data,
             "sketch_shuffle": self.sketch_shuffle,
             "user_sketches": self.user_sketches,
+            "step_timeout": self.step_timeout,
+            "episode_timeout": self.episode_timeout,
+            "init_timeout": self.init_timeout,
+            "allow_modified_data": self.allow_modified_data,
         }
 
     def check(self) -> None:
@@ -120,11 +128,11 @@ class EvalConfig:
             raise RunError(f"--workers {self.workers!r}: give a whole number of at least 1")
         if not _is_int(self.seed) or self.seed < 0:
             raise RunError(f"--seed {self.seed!r}: give a whole number of at least 0 (episode i uses seed + i)")
-        if self.episodes is not None and not _is_int(self.episodes):
-            raise RunError(f"--episodes {self.episodes!r}: give a whole number")
+        if self.episodes is not None and (not _is_int(self.episodes) or self.episodes < 1):
+            raise RunError(f"--episodes {self.episodes!r}: give a whole number of at least 1")
         for name in ("resolution", "sketch_size"):
             value = getattr(self, name)
-            if value is not None and not _is_int(value):
+            if value is not None and (not _is_int(value) or value < 1):
                 raise RunError(f"--{name.replace('_', '-')} {value!r}: give a whole number of pixels, e.g. 128")
         if self.renderer not in RENDERERS:
             raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
@@ -133,10 +141,16 @@ class EvalConfig:
             raise RunError(
                 f"--address {self.address}: a Ray cluster's address is for --backend ray; add it or leave --address out"
             )
-        for name in ("step_timeout", "episode_timeout"):
+        for name in ("step_timeout", "episode_timeout", "init_timeout"):
             value = getattr(self, name)
-            if value is not None and not value >= 0:
-                raise RunError(f"--{name.replace('_', '-')} {value!r}: give a number of seconds (0: no limit)")
+            finite = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            if value is not None and not (finite and value >= 0):
+                raise RunError(f"--{name.replace('_', '-')} {value!r}: give a finite number of seconds (0: no limit)")
+        if self.record is not None and Path(self.record).exists() and not Path(self.record).is_dir():
+            raise RunError(f"--record {self.record} is a file; --record takes a directory for the pictures")
+        if self.rgb and not renderer_class(self.renderer).supports_rgb:
+            raise RunError(f"--rgb with --renderer {self.renderer}: that renderer draws depth only; "
+                           "choose a renderer that draws RGB (tiny), or leave --rgb out")  # fmt: skip
         try:
             self.task()
         except ValueError as exc:
@@ -147,20 +161,22 @@ class EvalConfig:
         task = dataclasses.replace(TaskConfig(), sketch_size=self.sketch_size or 256, rgb=bool(self.rgb))
         return task.with_resolution(self.resolution or 128)
 
-    def for_agent(self, agent: Any) -> EvalConfig:
-        """This config with the sizes the agent was trained with filled in (its ``resolution`` and
-        ``sketch_size`` attributes), so the env renders what the agent expects; RunError when a size
-        given explicitly contradicts the agent's."""
+    def for_agent(self, wants: dict[str, Any]) -> EvalConfig:
+        """This config with the sizes the agent was trained with filled in (``wants``: its ``resolution``,
+        ``sketch_size`` and ``rgb`` attributes, as its process reported them), so the env renders what the agent
+        expects; RunError when a size given explicitly contradicts the agent's."""
         sizes = {}
         for name, default in (("resolution", 128), ("sketch_size", 256)):
-            wanted, given = getattr(agent, name, None), getattr(self, name)
+            wanted, given = wants.get(name), getattr(self, name)
+            if wanted is not None and (not _is_int(wanted) or wanted < 1):
+                raise RunError(f"the agent's {name} attribute is {wanted!r}; it must be a whole number of pixels")
             if wanted is not None and given is not None and wanted != given:
                 raise RunError(
                     f"the agent was made for {name} {wanted}, and --{name.replace('_', '-')} {given} was given; "
                     "leave the option out to use the agent's"
                 )
             sizes[name] = int(given or wanted or default)
-        wants_rgb = bool(getattr(agent, "rgb", False))
+        wants_rgb = bool(wants.get("rgb", False))
         if self.rgb is False and wants_rgb:
             raise RunError("the agent reads the RGB camera; leave out the option that turned it off")
         resolved = dataclasses.replace(self, **sizes, rgb=bool(self.rgb) or wants_rgb)

@@ -1,13 +1,16 @@
 """One episode played by an agent, wherever it runs: the function every backend calls.
 
 ``play_quota`` plays a list of split episodes in one process, appending each record to
-the sidecar as it ends; ``play_episode`` is one of them. ``EpisodeProgress`` is where a
-player stands (episode, step, time of the current agent call), kept in memory the
+the sidecar as it ends; ``play_episode`` is one of them. The env lives in that process; an
+unprivileged agent lives in a process of its own (``agent_process.AgentProcess``) and is sent
+only each observation and the ``EpisodeStart``. ``EpisodeProgress`` is where a player stands
+(episode, step, time of the current agent call, the agent's process group), kept in memory the
 supervising process can read, so timeouts and dead workers are recorded per episode.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import time
 import traceback
@@ -20,6 +23,7 @@ from skena_bench.agents import AgentInfo, EpisodeStart, PrivilegedAccess, make_a
 from skena_bench.config import TaskConfig
 from skena_bench.core import as_action
 from skena_bench.env import SkeNaEnv
+from skena_bench.eval.agent_process import AgentCallError, AgentDied, AgentProcess, blank_observation
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.schema import EpisodeRecord
 from skena_bench.eval.sidecar import append_line
@@ -29,8 +33,8 @@ from skena_bench.metrics import EpisodeMeasure
 class EpisodeProgress:
     """Where a worker is, in shared memory the runner reads to enforce timeouts and to report a dead worker."""
 
-    INDEX, STARTED, ACTING_SINCE, CALL, STEPS, PATH, COLLISIONS, DTG, STOPPED = range(9)
-    SLOTS = 9
+    INDEX, STARTED, ACTING_SINCE, CALL, STEPS, PATH, COLLISIONS, DTG, STOPPED, AGENT_GROUP = range(10)
+    SLOTS = 10
     CALLS = ("reset()", "act()", "trace()")
 
     def __init__(self, slots: Any | None = None):
@@ -47,6 +51,15 @@ class EpisodeProgress:
     def index(self) -> int:
         """The episode being played (-1 before the first)."""
         return int(self.slots[self.INDEX])
+
+    @property
+    def agent_group(self) -> int:
+        """The process group of the worker's agent process (0: none), which the runner kills with the worker."""
+        return int(self.slots[self.AGENT_GROUP])
+
+    @agent_group.setter
+    def agent_group(self, pgid: int) -> None:
+        self.slots[self.AGENT_GROUP] = pgid
 
     @property
     def steps(self) -> int:
@@ -101,7 +114,13 @@ def _action_error(agent_name: str, action: Any, step: int) -> str | None:
 
 
 def episode_record(
-    episode, index: int, seed: int, result: dict[str, Any], wall_time: float, error: str | None
+    episode,
+    index: int,
+    seed: int,
+    result: dict[str, Any],
+    wall_time: float,
+    error: str | None,
+    sketch_sha256: str | None = None,
 ) -> EpisodeRecord:
     """The per-episode record of the results file, from an ``EpisodeMeasure.result``."""
     return EpisodeRecord(
@@ -122,6 +141,7 @@ def episode_record(
         success_at={k: float(v) for k, v in result["success_at"].items()},
         wall_time=wall_time,
         error=error,
+        sketch_sha256=sketch_sha256,
     )
 
 
@@ -138,8 +158,24 @@ def fetch_trace(agent, progress: EpisodeProgress) -> tuple[Any, str | None]:
     try:
         with progress.acting(2):
             return trace(), None
+    except AgentCallError as exc:
+        return None, exc.text.partition("\n")[0]
     except BaseException as exc:  # noqa: BLE001 - as in act(): an agent's SystemExit is its error too
         return None, f"{type(exc).__name__}: {exc}"
+
+
+def shown_sketch_sha256(env: SkeNaEnv) -> str | None:
+    """sha256 of the sketch file the env showed in its current episode: the user's drawing with
+    ``user_sketches``, else the split's file of the episode whose sketch was shown (another one under the
+    sketch-shuffle control); None where no file was shown (fresh or train episodes)."""
+    if env.user_sketches is not None:
+        from skena_bench.sketch.user import stored_user_sketches
+
+        return stored_user_sketches(env.user_sketches, env.split).get(env.episode.episode_id)
+    shown = env.sketch_episode or env.episode
+    if env.dataset is None or shown is None or "sketch_file" not in shown.info:
+        return None
+    return env.dataset.manifest.files.get(shown.info["sketch_file"])
 
 
 def play_episode(
@@ -152,6 +188,8 @@ def play_episode(
     progress: EpisodeProgress | None = None,
 ) -> dict[str, Any]:
     """Play split episode ``index``; the per-episode record (the agent's errors recorded, not raised).
+
+    ``agent`` is an ``AgentProcess`` (or, for a privileged agent, the agent itself, in this process).
 
     With a ``recorder`` it is called after the episode as ``recorder(env, record, depth_frames, poses=...,
     trace=..., trace_error=...)``: ``poses`` are the true world (x, y, yaw) before every ``act()`` call and at
@@ -178,7 +216,7 @@ def play_episode(
     poses = [(*env.position, env.yaw)] if recorder is not None else None
     try:
         with progress.acting(0):
-            agent.reset(EpisodeStart(episode=episode, seed=seed, task=env.task, privileged=access))
+            agent.reset(EpisodeStart(episode_id=episode.episode_id, seed=seed, task=env.task, privileged=access))
         while True:
             with progress.acting(1):
                 action = agent.act(obs)
@@ -192,10 +230,15 @@ def play_episode(
                 poses.append((*env.position, env.yaw))
             if terminated or truncated:
                 break
+    except AgentDied as exc:
+        error = f"{exc.text}, at step {env.measure.steps + 1}; the run went on with a new agent process"
+    except AgentCallError as exc:  # raised in the agent's process: its own exception and traceback
+        error = exc.text
     except BaseException as exc:  # noqa: BLE001 - an agent's SystemExit or KeyboardInterrupt is its error too
         error = f"{type(exc).__name__}: {exc}\n{traceback.format_exc(limit=4)}"
     result = env.measure.result(aborted=error is not None)
-    record = episode_record(episode, index, seed, result, time.perf_counter() - t0, error)
+    sketch = shown_sketch_sha256(env)
+    record = episode_record(episode, index, seed, result, time.perf_counter() - t0, error, sketch)
     if recorder is not None:
         trace, trace_error = fetch_trace(agent, progress)  # in this process, before the next reset clears it
         recorder(env, record, frames, poses=poses, trace=trace, trace_error=trace_error)
@@ -220,8 +263,8 @@ def play_quota(
         sketch_shuffle=config.sketch_shuffle,
         user_sketches=config.user_sketches,
     )
+    agent = None
     try:
-        agent, info = make_agent(config.agent, config.checkpoint)
         recorder = None
         if config.record:
             from skena_bench.eval.record import EpisodeRecorder
@@ -230,12 +273,51 @@ def play_quota(
         for index in indices:
             if parent is not None and os.getppid() != parent:
                 return
+            if agent is None or not agent.alive():  # first, or the last one ended its process
+                agent, info = start_agent(config, env, progress)
             record = play_episode(env, agent, info, index, config.seed + index, recorder, progress)
             append_line(sidecar, record)
             if record["error"] and config.fail_fast:
                 return  # the runner stops the run; play nothing more
     finally:
+        if agent is not None:
+            agent.close()
         env.close()
+
+
+class _InProcess:
+    """A privileged agent, played in the worker's own process (it is the maintainers' code, and it reads the
+    env's ground truth); the same surface as an ``AgentProcess``."""
+
+    def __init__(self, agent):
+        self.agent = agent
+        self.reset, self.act = agent.reset, agent.act
+        if callable(getattr(agent, "trace", None)):
+            self.trace = agent.trace
+
+    def alive(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        pass
+
+
+def start_agent(config: EvalConfig, env: SkeNaEnv, progress: EpisodeProgress) -> tuple[Any, AgentInfo]:
+    """The run's agent, ready to play (built and warmed up under ``config.init_timeout``), and its description.
+
+    A privileged agent runs here, beside the env; any other in a process of its own, whose process group
+    ``progress`` holds so that the runner can end it with this worker.
+    """
+    from skena_bench.agents import is_privileged
+
+    if is_privileged(config.agent):
+        agent, info = make_agent(config.agent, config.checkpoint)
+        return _InProcess(agent), info
+    start = EpisodeStart(episode_id="warm-up", seed=0, task=env.task)
+    warmup = (start, blank_observation(env.observation_space))
+    agent = AgentProcess(config.agent, config.checkpoint, config.init_timeout, warmup=warmup)
+    progress.agent_group = agent.pgid
+    return agent, dataclasses.replace(agent.info, privileged=False)  # the registry's word, not the agent's
 
 
 def aborted_record(episode, index: int, seed: int, progress: EpisodeProgress, task: TaskConfig, reason: str):

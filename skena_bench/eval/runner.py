@@ -14,9 +14,12 @@ atomically, at the end.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import platform
+import stat
 import subprocess
 import tempfile
 from dataclasses import asdict
@@ -28,10 +31,11 @@ from typing import Any
 from tqdm import tqdm
 
 import skena_bench
-from skena_bench.agents import AgentInfo, make_agent
+from skena_bench.agents import AgentInfo, is_privileged
 from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import RunError, RunInterrupted, UserError
+from skena_bench.eval.agent_process import AgentProcess
 from skena_bench.eval.backends import Backend, make_backend
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.schema import (
@@ -121,23 +125,29 @@ def write_json_atomic(data: dict[str, Any], path: Path) -> Path:
 
 
 def _probe_agent(config: EvalConfig) -> tuple[AgentInfo, EvalConfig]:
-    """The agent's description and the config with its sizes, loading it once here so a bad name or
-    checkpoint fails before any work."""
+    """The agent's description and the config with its sizes, building it once here, in a process of its own
+    under ``--init-timeout``, so a bad name, checkpoint or constructor fails before any work. Whether it is
+    privileged is the registry's word (``agents.is_privileged``), never the agent's."""
+    agent = AgentProcess(config.agent, config.checkpoint, config.init_timeout)
     try:
-        agent, info = make_agent(config.agent, config.checkpoint)
-    except SystemExit as exc:
-        raise RunError(f"agent {config.agent!r} called sys.exit({exc.code!r}) while it was being created") from None
-    except UserError:
-        raise
-    except Exception as exc:
-        raise RunError(f"agent {config.agent!r} failed while being created: {type(exc).__name__}: {exc}") from exc
-    return info, config.for_agent(agent)
+        info, wants = agent.info, agent.wants
+    finally:
+        agent.close()
+    if not isinstance(info, AgentInfo):
+        raise RunError(f"agent {config.agent!r}: its process described it as {type(info).__name__}, not AgentInfo")
+    return dataclasses.replace(info, privileged=is_privileged(config.agent)), config.for_agent(wants)
 
 
-def _check_output(path: Path) -> None:
-    """RunError unless ``path`` can be a results file: not a directory, in a directory we can write."""
+def _check_output(path: Path, overwrite: bool) -> None:
+    """RunError unless ``path`` can be a results file: not a directory, in a directory we can write, and when
+    it exists, a regular file (``--overwrite`` replaces results files, never a device, a FIFO or a link's
+    target)."""
     if path.is_dir():
         raise RunError(f"--out {path} is a directory; give a file name, e.g. {path / 'results.json'}")
+    if path.is_symlink() or (path.exists() and not stat.S_ISREG(path.lstat().st_mode)):
+        what = "a symbolic link" if path.is_symlink() else "not a regular file"
+        raise RunError(f"--out {path} exists and is {what}; results replace only a regular file, choose another "
+                       "--out")  # fmt: skip
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
@@ -201,7 +211,6 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
     backend = make_backend(config.backend)  # a backend's missing dependency fails here, before any work
     dataset = Dataset(config.data)
     view = dataset.split(config.split)
-    total = len(view)
     selected, user_block = _selected_episodes(config, view)
     n = len(selected)
     if dataset.manifest.task_version != TASK_VERSION:
@@ -220,7 +229,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
         )
     agent_info, config = _probe_agent(config)
     path = config.results_path()
-    _check_output(path)
+    _check_output(path, config.overwrite)
     identity = {**config.identity(), "agent_code": agent_info.code_identity(), "split_hash": data_check.split_hash}
     if user_block is not None:  # a drawing changed or added since the run began makes it another run
         identity["user_sketches_sha256"] = user_block["sha256"]
@@ -245,10 +254,35 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             header = None
             side.unlink(missing_ok=True)
         started = header["start_time"] if header else datetime.now(timezone.utc).isoformat()
+        facts = _RunFacts(config, dataset, data_check, agent_info, user_block, started, resumed=bool(done))
+        if done:
+            _check_sidecar_records(done, view, config, side, facts)
         if header is None:
             append_line(side, {"header": identity, "start_time": started})
         records = _play(config, backend, view, selected, done, side, agent_info, progress)
-        results = ResultsFile(
+        results = facts.results(records, requested=n)
+        validate(results)
+        write_json_atomic(results, path)
+        side.unlink()
+    return results, path
+
+
+@dataclasses.dataclass(frozen=True)
+class _RunFacts:
+    """What a run's results file says besides its records."""
+
+    config: EvalConfig
+    dataset: Dataset
+    data_check: Any
+    agent_info: AgentInfo
+    user_block: dict[str, Any] | None
+    started: str
+    resumed: bool
+
+    def results(self, records: list[EpisodeRecord], requested: int) -> ResultsFile:
+        """The results file of ``records`` (not yet validated)."""
+        config, dataset, data_check, user_block = self.config, self.dataset, self.data_check, self.user_block
+        return ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
             task=TaskBlock(version=TASK_VERSION, config=config.task().to_dict()),
@@ -257,37 +291,71 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
                 version=dataset.version,
                 hash=dataset.hash,
                 split_hash=data_check.split_hash,
-                split_episodes=total,
+                split_episodes=len(dataset.split(config.split)),
                 comparable=not data_check.modified,
                 **({"modified_files": list(data_check.modified)} if data_check.modified else {}),
             ),
             split=config.split,
-            agent=AgentBlock(**asdict(agent_info)),
+            agent=AgentBlock(**asdict(self.agent_info)),
             run=RunBlock(
                 seed=config.seed,
-                episodes_requested=n,
+                episodes_requested=requested,
                 workers=config.workers,
                 renderer=config.renderer,
                 resolution=config.resolution,
                 sketch_size=config.sketch_size,
-                resumed=bool(done),
+                resumed=self.resumed,
                 step_timeout=config.step_timeout,
                 episode_timeout=config.episode_timeout,
+                init_timeout=config.init_timeout,
                 allow_modified_data=config.allow_modified_data,
                 backend=config.backend,
                 sketch_shuffle=config.sketch_shuffle,
                 **({"user_sketches": user_block} if user_block is not None else {}),
             ),
             environment=_environment(),
-            start_time=started,
+            start_time=self.started,
             end_time=datetime.now(timezone.utc).isoformat(),
             aggregates=recompute_aggregates(records),
             episodes=records,
         )
-        validate(results)
-        write_json_atomic(results, path)
-        side.unlink()
-    return results, path
+
+
+def record_mismatch(record: dict[str, Any], episode: Any, index: int, seed: int) -> str | None:
+    """How a record disagrees with split episode ``index`` (its id, scene and d0) or the run's seed for it."""
+    if record.get("episode_id") != episode.episode_id:
+        return f"index {index} is episode {episode.episode_id!r}, the line says {record.get('episode_id')!r}"
+    if record.get("scene_id") != episode.scene_id:
+        return f"episode {episode.episode_id} is in scene {episode.scene_id!r}, it says {record.get('scene_id')!r}"
+    d0 = record.get("geodesic_distance")
+    if not isinstance(d0, float) or not math.isclose(d0, episode.geodesic_distance, rel_tol=1e-9, abs_tol=1e-9):
+        return f"episode {episode.episode_id} has d0 {episode.geodesic_distance!r} m, the line says {d0!r}"
+    if record.get("seed") != seed:
+        return f"episode {episode.episode_id} is played with seed {seed}, the line says {record.get('seed')!r}"
+    return None
+
+
+def _check_sidecar_records(done: list[dict[str, Any]], view, config: EvalConfig, side: Path, facts: _RunFacts) -> None:
+    """RunError unless every record of the sidecar is one this run could have written: a split episode's
+    index, id, scene, d0 and seed, once each, and valid as a results file's records are."""
+    seen: set[int] = set()
+    for line, record in enumerate(done, 1):
+        index = record.get("index")
+        if not isinstance(index, int) or isinstance(index, bool) or not 0 <= index < len(view) or index in seen:
+            problem = f"index {index!r} is {'repeated' if index in seen else 'not an episode of ' + config.split}"
+        else:
+            problem = record_mismatch(record, view.episodes[index], index, config.seed + index)
+        if problem:
+            raise RunError(f"{side}: record {line} fails its checks ({problem}); this run did not write it. Delete "
+                           "the sidecar to start afresh")  # fmt: skip
+        seen.add(index)
+    try:
+        validate(facts.results(sorted(done, key=lambda r: r["index"]), requested=len(done)))
+    except UserError as exc:
+        raise RunError(
+            f"{side}: its records fail their checks ({exc}); this run did not write them. Delete the "
+            "sidecar to start afresh"
+        ) from None
 
 
 def _play(

@@ -6,17 +6,17 @@ import multiprocessing as mp
 import os
 import queue
 import signal
-import sys
 import time
 import traceback
 from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import closing, suppress
+from contextlib import closing
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from skena_bench.config import TaskConfig
-from skena_bench.errors import RunError
+from skena_bench.errors import RunError, UserError
+from skena_bench.eval.agent_process import describe_exit, die_with_parent, kill_group
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota
 from skena_bench.eval.sidecar import SidecarTail, append_line
@@ -25,25 +25,14 @@ FATAL_EXIT = 70
 """Exit code of a worker that failed outside any episode (its traceback is on the fatal queue)."""
 
 
-def _die_with_parent(parent: int) -> None:
-    """Ask the kernel to kill this worker when the runner dies (Linux); elsewhere the episode loop checks."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-
-        with suppress(OSError, AttributeError):
-            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
-    if os.getppid() != parent:  # the runner died before the request took effect
-        os._exit(0)
-
-
 def _worker_main(config: EvalConfig, indices: list[int], side: str, slots, fatal, parent: int) -> None:
     """A worker process: play ``indices`` in order, appending each record to the sidecar as it ends."""
-    _die_with_parent(parent)
+    die_with_parent(parent)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the runner, which then stops the workers
     try:
         play_quota(config, indices, Path(side), EpisodeProgress(slots), parent)
-    except BaseException:  # noqa: BLE001 - outside an episode nothing may pass silently
-        fatal.put(traceback.format_exc())
+    except BaseException as exc:  # noqa: BLE001 - outside an episode nothing may pass silently
+        fatal.put(str(exc) if isinstance(exc, UserError) else traceback.format_exc())
         fatal.close()
         fatal.join_thread()
         os._exit(FATAL_EXIT)
@@ -58,15 +47,6 @@ class _Worker:
     """The worker's shared progress slots."""
     deaths_before_an_episode: int = 0
     """Consecutive ends without having started an unfinished episode (a worker that cannot even start)."""
-
-
-def _describe_exit(code: int) -> str:
-    if code < 0:
-        try:
-            return f"was killed by signal {signal.Signals(-code).name}"
-        except ValueError:
-            return f"was killed by signal {-code}"
-    return f"exited with code {code}"
 
 
 class LocalBackend:
@@ -125,10 +105,11 @@ class LocalBackend:
                     if overdue is not None:
                         w.process.kill()
                     w.process.join()
+                    kill_group(w.progress.agent_group)  # its agent's process, and anything the agent forked
                     yield from collect()  # what it finished just before it ended
                     w.quota = [i for i in w.quota if i not in finished]
                     if w.process.exitcode == FATAL_EXIT:
-                        raise RunError(f"a worker failed outside an episode:\n{self._fatal_message()}")
+                        raise RunError(f"a worker failed outside an episode: {self._fatal_message()}")
                     if w.quota:
                         self._abort_current(w, overdue or self._died(w))
                     if w.quota:
@@ -142,6 +123,7 @@ class LocalBackend:
                 if w.process.is_alive():
                     w.process.kill()
                 w.process.join()
+                kill_group(w.progress.agent_group)
 
     def _start(self, w: _Worker) -> _Worker:
         slots = EpisodeProgress.clear(self._ctx.Array("d", EpisodeProgress.SLOTS, lock=False))
@@ -149,7 +131,7 @@ class LocalBackend:
         w.process = self._ctx.Process(
             target=_worker_main,
             args=(self.config, list(w.quota), str(self.side), slots, self._fatal, os.getpid()),
-            daemon=True,
+            daemon=False,  # it starts the agent's process; it dies with this one anyway (PR_SET_PDEATHSIG, play)
         )
         w.process.start()
         return w
@@ -176,7 +158,7 @@ class LocalBackend:
 
     def _died(self, w: _Worker) -> str:
         return (
-            f"WorkerDied: the worker process {_describe_exit(w.process.exitcode)} while playing this episode "
+            f"WorkerDied: the worker process {describe_exit(w.process.exitcode)} while playing this episode "
             f"(at step {w.progress.steps + 1}); the agent or a library it calls ended the process "
             "(os._exit, a crash, a signal). The run went on with a new worker"
         )
@@ -192,7 +174,7 @@ class LocalBackend:
             w.deaths_before_an_episode += 1
             if w.deaths_before_an_episode >= 3:
                 raise RunError(
-                    f"a worker process {_describe_exit(w.process.exitcode)} three times in a row before playing an "
+                    f"a worker process {describe_exit(w.process.exitcode)} three times in a row before playing an "
                     "episode (its error output is above); nothing was recorded for its episodes"
                 )
             return

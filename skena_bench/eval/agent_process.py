@@ -1,0 +1,271 @@
+"""An agent in a process of its own: observations go in, actions come out, nothing else crosses.
+
+The runner never lets an unprivileged agent share a process with the env. ``AgentProcess`` starts the agent's
+process (multiprocessing spawn, so it inherits no memory of its parent), imports and builds the agent there and
+warms it up, all under one timeout (``--init-timeout``); then every ``reset``, ``act`` and ``trace`` is a message
+over a pipe. What the agent can reach is what was sent: the ``EpisodeStart`` (episode id, seed, task config) and
+the observation's arrays. An exception in the agent comes back as its text; an agent that ends its process is
+noticed at once (``AgentDied``), as is one that never answers (the runner's step timeout).
+
+The agent's process leads a process group of its own and dies with its parent (Linux), and ``close`` kills the
+whole group, so whatever the agent forked ends with it.
+
+Warm-up: before the first episode the agent gets one ``reset`` (episode id ``warm-up``) and one ``act`` on a
+blank observation (the task's spaces at their lowest values), so imports, compilation (numba, torch) and lazy
+loading are timed as start-up, not charged to the first step; an exception there is ignored (the real episodes
+record it if it is real), and every episode starts with its own ``reset``. An agent can define
+``warmup(start, observation)`` to do its own (its exceptions stop the run), or set ``warmup = False`` to have
+none (an agent whose ``act`` has effects outside itself, such as the human player).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import sys
+import time
+import traceback
+from contextlib import suppress
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from skena_bench.agents import AgentInfo, EpisodeStart, make_agent
+from skena_bench.core import as_action
+from skena_bench.errors import RunError, UserError
+
+POLL = 0.05
+"""Seconds between looks at whether the agent's process is still alive while waiting for its answer."""
+
+
+class AgentInitError(RunError):
+    """The agent could not be imported, built or warmed up in its process."""
+
+
+class AgentCallError(Exception):
+    """The agent raised in ``reset``, ``act`` or ``trace``; ``text`` is its exception and traceback."""
+
+    def __init__(self, text: str):
+        super().__init__(text)
+        self.text = text
+
+
+class AgentDied(AgentCallError):
+    """The agent's process ended while it was being asked for something."""
+
+
+@dataclass(frozen=True)
+class InvalidAction:
+    """What an agent returned that is not an action, as its repr (the value itself stays in its process)."""
+
+    text: str
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+def describe_exit(code: int | None) -> str:
+    """``exited with code 1`` / ``was killed by signal SIGKILL``."""
+    if code is not None and code < 0:
+        try:
+            return f"was killed by signal {signal.Signals(-code).name}"
+        except ValueError:
+            return f"was killed by signal {-code}"
+    return f"exited with code {code}"
+
+
+def die_with_parent(parent: int) -> None:
+    """Ask the kernel to kill this process when ``parent`` dies (Linux); exit now if it already has."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        with suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL))  # 1 = PR_SET_PDEATHSIG
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(0)
+
+
+def kill_group(pgid: int) -> None:
+    """SIGKILL every process left in group ``pgid`` (none left, or not ours: nothing)."""
+    if pgid > 0:
+        with suppress(ProcessLookupError, PermissionError):
+            os.killpg(pgid, signal.SIGKILL)
+
+
+def blank_observation(space: spaces.Dict) -> dict[str, np.ndarray]:
+    """An observation of ``space`` with every value at its lowest (zero where zero is allowed)."""
+    return {key: np.clip(np.zeros(box.shape), box.low, box.high).astype(box.dtype) for key, box in space.items()}
+
+
+def _one_line(exc: BaseException) -> str:
+    return f"{type(exc).__name__}: {exc}"
+
+
+def _warm_up(agent: Any, warmup: tuple[EpisodeStart, dict[str, np.ndarray]] | None) -> None:
+    own = getattr(agent, "warmup", None)
+    if warmup is None or own is False:
+        return
+    start, observation = warmup
+    if callable(own):
+        own(start, observation)
+        return
+    try:
+        agent.reset(start)
+        agent.act(observation)
+    except Exception:  # noqa: BLE001 - a blank observation may mean nothing to it; the episodes will tell
+        pass
+
+
+def _answer(agent: Any, kind: str, payload: Any) -> tuple[str, Any]:
+    if kind == "reset":
+        agent.reset(payload)
+        return "ok", None
+    if kind == "act":
+        action = agent.act(payload)
+        value = as_action(action)
+        return ("ok", value) if value is not None else ("invalid", repr(action)[:200])
+    if kind == "trace":
+        trace = getattr(agent, "trace", None)
+        return "ok", trace() if callable(trace) else None
+    raise ValueError(f"unknown request {kind!r}")
+
+
+def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) -> None:
+    """The agent's process: build the agent, say so, then answer requests until told to close."""
+    os.setpgrp()  # a group of its own, so close() ends whatever the agent forks
+    die_with_parent(parent)
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the runner, which then ends this process
+    try:
+        agent, info = make_agent(spec, checkpoint)
+        wants = {
+            "resolution": getattr(agent, "resolution", None),
+            "sketch_size": getattr(agent, "sketch_size", None),
+            "rgb": bool(getattr(agent, "rgb", False)),
+        }
+        _warm_up(agent, warmup)
+        conn.send(("ready", (info, wants)))
+    except BaseException as exc:  # noqa: BLE001 - an agent's SystemExit or KeyboardInterrupt is its error too
+        user = isinstance(exc, UserError)
+        conn.send(("error", str(exc) if user else f"{_one_line(exc)} (at {_where(exc)})"))
+        return
+    while True:
+        try:
+            kind, payload = conn.recv()
+        except (EOFError, OSError):
+            return
+        if kind == "close":
+            return
+        try:
+            reply = _answer(agent, kind, payload)
+        except BaseException as exc:  # noqa: BLE001 - as above
+            reply = ("error", f"{_one_line(exc)}\n{traceback.format_exc(limit=4)}")
+        try:
+            conn.send(reply)
+        except Exception as exc:  # an answer that cannot cross the pipe (unpicklable trace, say)
+            conn.send(("error", f"{kind}() returned something that cannot be sent back: {_one_line(exc)}"))
+
+
+def _where(exc: BaseException) -> str:
+    """``file:line`` of the innermost frame of ``exc``."""
+    tb = traceback.extract_tb(exc.__traceback__)
+    return f"{tb[-1].filename}:{tb[-1].lineno}" if tb else "unknown"
+
+
+class AgentProcess:
+    """An agent played in a process of its own; the same ``reset`` / ``act`` / ``trace`` as the agent itself.
+
+    ``warmup`` is the (start, observation) of the warm-up (None: none, as when only the agent's description is
+    wanted). ``init_timeout`` bounds import, construction and warm-up together (None or 0: no limit).
+    """
+
+    def __init__(
+        self,
+        spec: str,
+        checkpoint: str | None = None,
+        init_timeout: float | None = 120.0,
+        warmup: tuple[EpisodeStart, dict[str, np.ndarray]] | None = None,
+    ):
+        ctx = mp.get_context("spawn")
+        self._conn, child = ctx.Pipe()
+        self.spec = spec
+        self.process = ctx.Process(
+            target=_agent_main, args=(child, spec, checkpoint, os.getpid(), warmup), daemon=True, name="agent"
+        )
+        self.process.start()
+        child.close()
+        try:
+            kind, payload = self._receive(init_timeout, "being created")
+        except AgentDied as exc:
+            raise AgentInitError(str(exc)) from None
+        except TimeoutError:
+            self.close()
+            raise AgentInitError(
+                f"agent {spec!r} took longer than --init-timeout {init_timeout:g} s to import, build and warm up; "
+                "raise --init-timeout if it is only slow"
+            ) from None
+        if kind != "ready":
+            self.close()
+            raise AgentInitError(f"agent {spec!r} failed while being created: {payload}")
+        info, self.wants = payload
+        self.info: AgentInfo = info
+
+    @property
+    def pgid(self) -> int:
+        """The agent's process group (its pid)."""
+        return self.process.pid or 0
+
+    def alive(self) -> bool:
+        return self.process.is_alive()
+
+    def _receive(self, timeout: float | None, doing: str) -> tuple[str, Any]:
+        deadline = time.monotonic() + timeout if timeout else None
+        while not self._conn.poll(POLL):
+            if not self.process.is_alive() and not self._conn.poll(0):
+                self.process.join()
+                self.close()
+                raise AgentDied(
+                    f"AgentDied: the agent's process {describe_exit(self.process.exitcode)} while {doing}; the agent "
+                    "or a library it calls ended it (os._exit, a crash, a signal)"
+                )
+            if deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError
+        try:
+            return self._conn.recv()
+        except (EOFError, OSError):
+            self.process.join(timeout=5)
+            self.close()
+            raise AgentDied(
+                f"AgentDied: the agent's process {describe_exit(self.process.exitcode)} while {doing}"
+            ) from None
+
+    def _call(self, kind: str, payload: Any, doing: str) -> Any:
+        try:
+            self._conn.send((kind, payload))
+        except (BrokenPipeError, OSError):
+            self._receive(None, doing)  # raises AgentDied
+        reply, value = self._receive(None, doing)
+        if reply == "error":
+            raise AgentCallError(value)
+        return InvalidAction(value) if reply == "invalid" else value
+
+    def reset(self, start: EpisodeStart) -> None:
+        self._call("reset", start, "in reset()")
+
+    def act(self, observation: dict[str, Any]) -> Any:
+        return self._call("act", observation, "in act()")
+
+    def trace(self) -> Any:
+        return self._call("trace", None, "in trace()")
+
+    def close(self) -> None:
+        """End the agent's process and everything it started."""
+        if self.process.is_alive():
+            with suppress(OSError):
+                self._conn.send(("close", None))
+            self.process.join(timeout=2)
+        kill_group(self.pgid)
+        self.process.join(timeout=5)
+        self._conn.close()
