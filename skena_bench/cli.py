@@ -6,6 +6,7 @@ import argparse
 import ast
 import dataclasses
 import inspect
+import math
 import sys
 import textwrap
 import typing
@@ -39,6 +40,32 @@ EXAMPLES = {
 }
 
 
+TRUE_WORDS, FALSE_WORDS = ("true", "1", "yes", "on"), ("false", "0", "no", "off")
+
+
+def parse_bool(text: str) -> bool:
+    """An option's boolean: true/false, 1/0, yes/no, on/off (any case); anything else is refused."""
+    word = text.strip().lower()
+    if word in TRUE_WORDS or word in FALSE_WORDS:
+        return word in TRUE_WORDS
+    raise argparse.ArgumentTypeError(f"{text!r} is not a boolean; give one of {', '.join(TRUE_WORDS + FALSE_WORDS)}")
+
+
+def parse_float(text: str) -> float:
+    """A finite number (``inf`` and ``nan`` are refused: no option here means 'forever' by them)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a finite number (0 means no limit where one is allowed)")
+    return value
+
+
+OPTION_TYPES: dict[type, Any] = {float: parse_float}
+"""How a dataclass field of a type is parsed from the command line, where ``type(text)`` would mislead."""
+
+
 def field_docs(cls: type) -> dict[str, str]:
     """The docstring under each field of a dataclass (the string literal right after it), by field name."""
     tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
@@ -68,11 +95,13 @@ def add_dataclass_options(parser: argparse.ArgumentParser, cls: type, **override
             options["default"] = f.default
             if f.default is not None and kind is not bool:
                 options["help"] += f" (default: {f.default})"
+        args = [a for a in typing.get_args(kind) if a is not type(None)]
         if kind is bool:
             options["action"] = "store_true"
+        elif args == [bool]:  # a tri-state (unset means "as the agent says"): a word, never bool("false") == True
+            options["type"], options["metavar"] = parse_bool, "{true,false}"
         else:
-            args = [a for a in typing.get_args(kind) if a is not type(None)]
-            options["type"] = args[0] if args else kind
+            options["type"] = OPTION_TYPES.get(args[0] if args else kind, args[0] if args else kind)
         options.update(overrides.get(f.name, {}))
         parser.add_argument("--" + f.name.replace("_", "-"), **options)
 
@@ -355,6 +384,9 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--out", default="leaderboard", help="directory for leaderboard.csv and leaderboard.md")
     lb.add_argument("--html", action="store_true", help="also write leaderboard.html: a self-contained page with "
                     "sortable tables, SR/SPL bars with 95 %% intervals and SR against geodesic distance")  # fmt: skip
+    lb.add_argument("--reproduce", type=int, default=0, metavar="K",
+                    help="replay the first K episodes of every ranked row (a new process per agent) and mark a row "
+                    "unverified when its records differ (default 0: no replay)")  # fmt: skip
     lb.set_defaults(func=_leaderboard)
 
     b = sub.add_parser("bench", help="env steps/s and raw frames/s per renderer, worker scaling, memory per env",

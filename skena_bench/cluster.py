@@ -36,6 +36,26 @@ def require_ray(needed_by: str) -> ModuleType:
     return ray
 
 
+ADDRESS_FORMS = "auto, HOST:PORT or ray://HOST:PORT"
+
+
+def check_address(address: str | None) -> str | None:
+    """``address`` when it can name a Ray cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``; None: a Ray local
+    to the run), else ClusterUnreachable saying the forms, before any connection is tried (Ray can wait long on
+    an address it cannot parse or reach)."""
+    if address is None or address == "auto":
+        return address
+    rest = address.removeprefix("ray://")
+    host, colon, port = rest.rpartition(":")
+    valid_host = bool(host) and all(c.isalnum() or c in ".-_[]:" for c in host)
+    if not colon or not valid_host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ClusterUnreachable(
+            f"--address {address!r} is not a Ray cluster address; give {ADDRESS_FORMS} of the cluster's head "
+            "(e.g. --address 10.0.0.5:6379), or leave --address out to start a Ray local to this run"
+        )
+    return address
+
+
 @contextmanager
 def ray_session(address: str | None, num_cpus: int, needed_by: str) -> Iterator[ModuleType]:
     """``ray``, connected for the block.
@@ -45,6 +65,7 @@ def ray_session(address: str | None, num_cpus: int, needed_by: str) -> Iterator[
     ``HOST:PORT``: that cluster's head) is joined, or with no address a Ray local to this run with
     ``num_cpus`` CPUs is started; either is shut down when the block ends.
     """
+    check_address(address)
     ray = require_ray(needed_by)
     if ray.is_initialized():
         yield ray

@@ -74,15 +74,21 @@ class SplitView:
                 f"split {self.name!r} is not materialised in {self.dataset.root}; "
                 "run `skena-bench dataset build --train-episodes N --out DIR` and pass that directory"
             )
-        data = json.loads((self.dataset.root / entry).read_text())
+        path = self.dataset.root / entry
         style = split_style(self.name)
         episodes = []
-        for d in data:
-            ep = Episode.from_dict(d)
-            info = dict(ep.info)
-            if style is not None:
-                info.update(info.pop("sketches")[style.value], sketch_style=style.value)
-            episodes.append(Episode(**{**ep.__dict__, "split": self.name, "info": info}))
+        try:
+            for d in json.loads(path.read_text()):
+                ep = Episode.from_dict(d)
+                info = dict(ep.info)
+                if style is not None:
+                    info.update(info.pop("sketches")[style.value], sketch_style=style.value)
+                episodes.append(Episode(**{**ep.__dict__, "split": self.name, "info": info}))
+        except (OSError, ValueError, TypeError, KeyError, AttributeError) as exc:  # cut, edited or missing
+            raise DatasetError(
+                f"cannot read the episodes of {self.name} from {path} ({type(exc).__name__}: {exc}); restore the "
+                "dataset (`skena-bench dataset verify` names every file that differs from its manifest)"
+            ) from None
         return episodes
 
     def __len__(self) -> int:

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from skena_bench.cluster import check_address
 from skena_bench.config import TaskConfig
 from skena_bench.dataset.splits import VAL_SPLITS, check_split
 from skena_bench.errors import RunError
@@ -137,6 +138,7 @@ class EvalConfig:
         if self.renderer not in RENDERERS:
             raise RunError(f"unknown renderer {self.renderer!r}; choose one of {', '.join(RENDERERS)}")
         check_backend(self.backend)
+        check_address(self.address)
         if self.address is not None and self.backend != "ray":
             raise RunError(
                 f"--address {self.address}: a Ray cluster's address is for --backend ray; add it or leave --address out"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import platform
 import stat
@@ -38,6 +37,7 @@ from skena_bench.errors import RunError, RunInterrupted, UserError
 from skena_bench.eval.agent_process import AgentProcess
 from skena_bench.eval.backends import Backend, make_backend
 from skena_bench.eval.config import EvalConfig
+from skena_bench.eval.episodes import record_mismatch
 from skena_bench.eval.schema import (
     SCHEMA_VERSION,
     AgentBlock,
@@ -50,7 +50,15 @@ from skena_bench.eval.schema import (
     recompute_aggregates,
     validate,
 )
-from skena_bench.eval.sidecar import append_line, lock_path, output_lock, read_sidecar, sidecar_path
+from skena_bench.eval.sidecar import (
+    SidecarChanged,
+    append_line,
+    lock_path,
+    output_lock,
+    read_sidecar,
+    sidecar_path,
+    write_sidecar,
+)
 
 __all__ = ["EvalConfig", "RunError", "RunInterrupted", "lock_path", "read_sidecar", "run_eval", "sidecar_path"]
 
@@ -259,7 +267,14 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             _check_sidecar_records(done, view, config, side, facts)
         if header is None:
             append_line(side, {"header": identity, "start_time": started})
-        records = _play(config, backend, view, selected, done, side, agent_info, progress)
+        try:
+            records = _play(config, backend, view, selected, done, side, agent_info, progress)
+        except SidecarChanged as exc:  # write back what this run finished, so that nothing is lost
+            write_sidecar(side, {"header": identity, "start_time": started}, exc.records)
+            raise RunError(
+                f"{exc}. The run stopped; the {len(exc.records)} episodes it had finished were written back to "
+                f"{side}: rerun with --resume to go on (if an agent wrote there, it is the agent's doing)"
+            ) from None
         results = facts.results(records, requested=n)
         validate(results)
         write_json_atomic(results, path)
@@ -319,20 +334,6 @@ class _RunFacts:
             aggregates=recompute_aggregates(records),
             episodes=records,
         )
-
-
-def record_mismatch(record: dict[str, Any], episode: Any, index: int, seed: int) -> str | None:
-    """How a record disagrees with split episode ``index`` (its id, scene and d0) or the run's seed for it."""
-    if record.get("episode_id") != episode.episode_id:
-        return f"index {index} is episode {episode.episode_id!r}, the line says {record.get('episode_id')!r}"
-    if record.get("scene_id") != episode.scene_id:
-        return f"episode {episode.episode_id} is in scene {episode.scene_id!r}, it says {record.get('scene_id')!r}"
-    d0 = record.get("geodesic_distance")
-    if not isinstance(d0, float) or not math.isclose(d0, episode.geodesic_distance, rel_tol=1e-9, abs_tol=1e-9):
-        return f"episode {episode.episode_id} has d0 {episode.geodesic_distance!r} m, the line says {d0!r}"
-    if record.get("seed") != seed:
-        return f"episode {episode.episode_id} is played with seed {seed}, the line says {record.get('seed')!r}"
-    return None
 
 
 def _check_sidecar_records(done: list[dict[str, Any]], view, config: EvalConfig, side: Path, facts: _RunFacts) -> None:
@@ -396,6 +397,9 @@ def _play(
     quotas = quotas_by_scene(pending, scene_of, config.workers)
     try:
         backend.run(config, quotas, side, view.episodes, on_record)
+    except SidecarChanged as exc:
+        exc.records = sorted(records, key=lambda r: r["index"])
+        raise
     except KeyboardInterrupt:
         raise RunInterrupted(
             f"interrupted; {len(records)} finished episodes are kept in {side}; rerun with --resume to go on"

@@ -79,20 +79,44 @@ def read_sidecar(path: Path, repair: bool = False) -> tuple[dict[str, Any] | Non
     return header, records
 
 
+class SidecarChanged(RunError):
+    """Something other than the run rewrote, replaced or cut its sidecar (an agent, a user); ``records`` holds
+    what the run had received by then, for the runner to write back."""
+
+    records: list[dict[str, Any]] = []
+
+
 class SidecarTail:
-    """The records appended to a sidecar since the last look."""
+    """The records appended to a sidecar since the last look; SidecarChanged when the file was replaced or cut
+    (appends only ever make it longer)."""
 
     def __init__(self, path: Path):
         self.path = path
-        self.offset = path.stat().st_size
+        status = path.stat()
+        self.inode, self.offset = status.st_ino, status.st_size
 
     def read(self) -> list[dict[str, Any]]:
         with open(self.path, "rb") as f:
+            status = os.fstat(f.fileno())
+            if status.st_ino != self.inode or status.st_size < self.offset:
+                raise SidecarChanged(f"{self.path} was replaced or cut while the run appended to it")
             f.seek(self.offset)
             data = f.read()
         data = data[: data.rfind(b"\n") + 1]
         self.offset += len(data)
-        return [item for item in _parse_lines(data) if "header" not in item]
+        items = list(_parse_lines(data))  # a line cut by a killed writer is skipped, as read_sidecar does
+        if any("header" in item for item in items):
+            raise SidecarChanged(f"{self.path} got a second header: something other than the run wrote to it")
+        return items
+
+
+def write_sidecar(path: Path, header: dict[str, Any], records: list[dict[str, Any]]) -> None:
+    """Replace the sidecar with ``header`` and ``records`` (atomically), as if the run had only appended them."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.unlink(missing_ok=True)
+    for item in [header, *records]:
+        append_line(tmp, item)
+    os.replace(tmp, path)
 
 
 @contextmanager

@@ -18,8 +18,8 @@ from skena_bench.config import TaskConfig
 from skena_bench.errors import RunError, UserError
 from skena_bench.eval.agent_process import describe_exit, die_with_parent, kill_group
 from skena_bench.eval.config import EvalConfig
-from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota
-from skena_bench.eval.sidecar import SidecarTail, append_line
+from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota, record_mismatch
+from skena_bench.eval.sidecar import SidecarChanged, SidecarTail, append_line
 
 FATAL_EXIT = 70
 """Exit code of a worker that failed outside any episode (its traceback is on the fatal queue)."""
@@ -87,10 +87,14 @@ class LocalBackend:
         self._ctx, self._fatal = ctx, ctx.Queue()
         tail = SidecarTail(self.side)
         finished: set[int] = set()
+        expected = {i for q in quotas for i in q}
         workers = [self._start(_Worker(q)) for q in quotas if q]
 
         def collect() -> Iterator[dict[str, Any]]:
             for record in tail.read():
+                problem = self._foreign(record, expected, finished)
+                if problem:
+                    raise SidecarChanged(f"{self.side} got a record this run did not play ({problem})")
                 finished.add(record["index"])
                 yield record
 
@@ -124,6 +128,15 @@ class LocalBackend:
                     w.process.kill()
                 w.process.join()
                 kill_group(w.progress.agent_group)
+
+    def _foreign(self, record: dict[str, Any], expected: set[int], finished: set[int]) -> str | None:
+        """Why ``record`` cannot be one of this run's (another's index, a repeat, another episode); None if it is."""
+        index = record.get("index")
+        if index not in expected or isinstance(index, bool):
+            return f"index {index!r} is not one of the episodes this run plays"
+        if index in finished:
+            return f"episode index {index} is recorded twice"
+        return record_mismatch(record, self.episodes[index], index, self.config.seed + index)
 
     def _start(self, w: _Worker) -> _Worker:
         slots = EpisodeProgress.clear(self._ctx.Array("d", EpisodeProgress.SLOTS, lock=False))
