@@ -26,7 +26,8 @@ import signal
 import sys
 import time
 import traceback
-from contextlib import suppress
+from collections.abc import Iterator
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,6 +40,10 @@ from skena_bench.errors import RunError, UserError
 
 POLL = 0.05
 """Seconds between looks at whether the agent's process is still alive while waiting for its answer."""
+CONSTANT_KEYS = ("sketch", "sketch_start", "sketch_goal", "sketch_heading")
+"""Observation keys whose arrays the env keeps through an episode: sent at the first step only."""
+SAME = "__sent_once__"
+"""Key of an ``act`` message holding the constant arrays, when they are (re)sent."""
 
 
 class AgentInitError(RunError):
@@ -100,6 +105,28 @@ def blank_observation(space: spaces.Dict) -> dict[str, np.ndarray]:
     return {key: np.clip(np.zeros(box.shape), box.low, box.high).astype(box.dtype) for key, box in space.items()}
 
 
+BLAS_THREADS = ("OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Variables that size numpy's BLAS thread pool, set to 1 for the agent's process where the user set none."""
+
+
+@contextmanager
+def blas_threads(n: int) -> Iterator[None]:
+    """Processes started in the block get a BLAS pool of ``n`` threads unless the user sized it (the runner's
+    workers and agent processes: one core per process is the runner's rule, ``--workers``). Measured with
+    benchmarks/bench_agent_boundary.py: OpenBLAS's idle threads spin after each call and took the other process's
+    core, which made SkeNavigator's steps 17-23 % slower with the agent in its own process."""
+    before = {name: os.environ.get(name) for name in BLAS_THREADS}
+    for name, value in before.items():
+        if value is None:
+            os.environ[name] = str(n)
+    try:
+        yield
+    finally:
+        for name, value in before.items():
+            if value is None:
+                os.environ.pop(name, None)
+
+
 def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
@@ -151,6 +178,7 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
         user = isinstance(exc, UserError)
         conn.send(("error", str(exc) if user else f"{_one_line(exc)} (at {_where(exc)})"))
         return
+    constant: dict[str, Any] = {}
     while True:
         try:
             kind, payload = conn.recv()
@@ -158,6 +186,11 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
             return
         if kind == "close":
             return
+        if kind == "act":  # the arrays that stay the same through an episode are sent once, at its first step
+            constant = {**constant, **payload.pop(SAME)} if SAME in payload else constant
+            payload = {**payload, **constant}
+        elif kind == "reset":
+            constant = {}
         try:
             reply = _answer(agent, kind, payload)
         except BaseException as exc:  # noqa: BLE001 - as above
@@ -194,8 +227,10 @@ class AgentProcess:
         self.process = ctx.Process(
             target=_agent_main, args=(child, spec, checkpoint, os.getpid(), warmup), daemon=True, name="agent"
         )
-        self.process.start()
+        with blas_threads(1):
+            self.process.start()
         child.close()
+        self._sent: dict[str, Any] = {}
         try:
             kind, payload = self._receive(init_timeout, "being created")
         except AgentDied as exc:
@@ -252,10 +287,22 @@ class AgentProcess:
         return InvalidAction(value) if reply == "invalid" else value
 
     def reset(self, start: EpisodeStart) -> None:
+        self._sent = {}  # arrays of the last episode may be freed and their ids reused
         self._call("reset", start, "in reset()")
 
     def act(self, observation: dict[str, Any]) -> Any:
-        return self._call("act", observation, "in act()")
+        """The agent's action for ``observation``. The sketch and its markers are the same arrays at every step of
+        an episode: they cross the pipe at its first step, and again only if the env hands other arrays."""
+        message, constant = dict(observation), {}
+        for key in CONSTANT_KEYS:
+            if key in message:
+                value = message.pop(key)
+                if self._sent.get(key) is not value:
+                    constant[key] = value
+        if constant:
+            message[SAME] = constant
+            self._sent.update(constant)
+        return self._call("act", message, "in act()")
 
     def trace(self) -> Any:
         return self._call("trace", None, "in trace()")

@@ -16,7 +16,7 @@ from typing import Any
 
 from skena_bench.config import TaskConfig
 from skena_bench.errors import RunError, UserError
-from skena_bench.eval.agent_process import describe_exit, die_with_parent, kill_group
+from skena_bench.eval.agent_process import blas_threads, describe_exit, die_with_parent, kill_group
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota, record_mismatch
 from skena_bench.eval.sidecar import SidecarChanged, SidecarTail, append_line
@@ -146,7 +146,8 @@ class LocalBackend:
             args=(self.config, list(w.quota), str(self.side), slots, self._fatal, os.getpid()),
             daemon=False,  # it starts the agent's process; it dies with this one anyway (PR_SET_PDEATHSIG, play)
         )
-        w.process.start()
+        with blas_threads(1):
+            w.process.start()
         return w
 
     def _overdue(self, w: _Worker) -> str | None:
