@@ -66,11 +66,13 @@ class EpisodeStart:
 
 @runtime_checkable
 class Agent(Protocol):
-    """What the runner calls. ``name``, ``version``, ``privileged`` and ``checkpoint`` are optional attributes.
+    """What the runner calls. ``name``, ``version``, ``checkpoint``, ``resolution``, ``sketch_size`` and ``rgb`` are
+    optional attributes; so is ``warmup`` (see ``skena_bench.eval.agent_process``). A ``privileged`` attribute
+    is ignored: privilege is granted by ``PRIVILEGED_AGENTS``.
 
     Also optional, a method ``trace() -> dict[str, list]`` for recordings: with ``skena-bench eval --record DIR``
-    the runner calls it once after each episode (in the worker, after the last ``act`` and before the next
-    ``reset``, under the same step timeout) and writes ``DIR/<episode>.json`` with the walked path, the true goal
+    the runner calls it once after each episode (in the agent's process, after the last ``act`` and before the
+    next ``reset``, under the same step timeout) and writes ``DIR/<episode>.json`` with the walked path, the true goal
     and the trace. The dict holds one list per key with one entry per ``act()`` call of the episode: under
     ``"goal"`` the agent's predicted goal as ``(x forward, y left)`` in metres in the episode's start frame (the
     frame of ``observation["pose"]``), or None where it has none, which the picture draws on the layout

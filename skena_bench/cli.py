@@ -203,12 +203,11 @@ def _print_splits(data) -> int:
 def _ls(args: argparse.Namespace) -> int:
     if args.what == "splits":
         return _print_splits(args.data)
-    from skena_bench.agents import load_agent_class, registered_agents
+    from skena_bench.agents import is_privileged, registered_agents
 
     print(f"{'agent':<16} {'privileged':<10}  target")
     for name, target in registered_agents().items():
-        privileged = bool(getattr(load_agent_class(name), "privileged", False))
-        print(f"{name:<16} {'yes' if privileged else 'no':<10}  {target}")
+        print(f"{name:<16} {'yes' if is_privileged(name) else 'no':<10}  {target}")
     return 0
 
 

@@ -8,7 +8,6 @@ STOP, MOVE_FORWARD, TURN_LEFT, TURN_RIGHT = 0, 1, 2, 3
 class WallFollower:
     name = "wall-follower"
     version = "0.1.0"
-    privileged = False  # uses only depth, sketch and odometry
 
     def reset(self, start):
         self.rng = np.random.default_rng(start.seed)  # the agent owns its seeded generator
