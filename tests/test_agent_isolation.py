@@ -281,3 +281,40 @@ def test_resume_refuses_a_forged_sidecar_line(tmp_path):
     side.write_text("\n".join([lines[0], json.dumps(record), *lines[2:]]) + "\n")
     with pytest.raises(RunError, match="record 1 fails its checks .*d0"):
         evaluate(tmp_path, "part.json", agent=agent, episodes=4, resume=True)
+
+
+# --- item 10: one line, not a traceback ------------------------------------------------------------
+
+
+def test_a_cut_split_file_is_one_line_even_with_allow_modified_data(tmp_path, capsys):
+    import shutil
+
+    from skena_bench.dataset.store import EMBEDDED_ROOT
+
+    data = tmp_path / "data"
+    shutil.copytree(EMBEDDED_ROOT, data)
+    episodes = data / "episodes" / "val_unseen.json"
+    episodes.write_bytes(episodes.read_bytes()[:1000])
+    args = ["eval", "--agent", "random", "--split", SPLIT, "--data", str(data), "--allow-modified-data",
+            "--episodes", "1", "--quiet", "--out", str(tmp_path / "r.json")]  # fmt: skip
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert "cannot read the episodes of val_unseen_high" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--record", "FILE"], "is a file; --record takes a directory"),
+        (["--backend", "ray", "--address", "not an address"], "is not a Ray cluster address"),
+        (["--renderer", "fast", "--rgb", "1"], "draws depth only"),
+    ],
+)
+def test_bad_eval_options_are_one_line(tmp_path, capsys, extra, message):
+    (tmp_path / "FILE").write_text("x")
+    extra = [str(tmp_path / "FILE") if e == "FILE" else e for e in extra]
+    args = ["eval", "--agent", "random", "--split", SPLIT, "--episodes", "1", "--quiet",
+            "--out", str(tmp_path / "r.json"), *extra]  # fmt: skip
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err and not (tmp_path / "r.json").exists()
