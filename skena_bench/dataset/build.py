@@ -12,9 +12,13 @@ import functools
 import json
 import multiprocessing as mp
 import os
+import re
 import shutil
+import signal
+import socket
 from collections import Counter
 from collections.abc import Callable, Iterator
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from types import ModuleType
 from typing import Any
@@ -35,7 +39,7 @@ from skena_bench.dataset.manifest import (
     SplitEntry,
     dataset_hash,
 )
-from skena_bench.errors import InvalidArgument
+from skena_bench.errors import ClusterUnreachable, InvalidArgument, RunInterrupted, UserError
 from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, Sketch, SketchQualityError, draw_sketch, stages
@@ -133,29 +137,49 @@ def _scene_worker(args: tuple[int, str, str | None]) -> tuple[str, SceneEntry]:
     return scene.name, entry
 
 
+def _ignore_sigint() -> None:
+    """In a pool's worker: Ctrl-C is the build's to handle (it stops the pool), no traceback from each worker."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def _ordered(tasks: list, worker, workers: int, desc: str, progress: bool, ray: ModuleType | None = None) -> Iterator:
     """``worker(t)`` for each task, in order: here (one worker), in a pool of processes, or as Ray tasks."""
     bar = tqdm(total=len(tasks), desc=desc, unit="ep", disable=not progress)
-    if ray is not None:
-        for result in ordered_map(ray, worker, tasks, in_flight=workers):
-            yield result
-            bar.update()
-    elif workers <= 1:
-        for t in tasks:
-            yield worker(t)
-            bar.update()
-    else:
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for result in pool.imap(worker, tasks, chunksize=4):
+    try:
+        if ray is not None:
+            for result in ordered_map(ray, worker, tasks, in_flight=workers):
                 yield result
                 bar.update()
-    bar.close()
+        elif workers <= 1:
+            for t in tasks:
+                yield worker(t)
+                bar.update()
+        else:
+            with mp.get_context("spawn").Pool(workers, initializer=_ignore_sigint) as pool:
+                for result in pool.imap(worker, tasks, chunksize=4):
+                    yield result
+                    bar.update()
+    finally:  # also when the build stops: an error message then starts on a line of its own
+        bar.close()
 
 
 def train_episodes(config: DatasetConfig, count: int, start: int = 0) -> Iterator[Episode]:
     """Train episodes ``start .. start+count-1`` (generated on demand, always the same for an index)."""
     for index in range(start, start + count):
         yield generate_episode(config, "train", index)
+
+
+class OutputInUse(UserError, FileExistsError):
+    """``--out`` (or the ``<out>.partial`` beside it) holds something a build will not replace."""
+
+
+PARTIAL = ".partial"
+"""A build writes into ``<out>.partial`` (made by that build, removed if it fails) and renames it into place."""
+RAY_CONNECT_TIMEOUT = 10.0
+"""Seconds a build waits for the head at ``--address HOST:PORT`` to take a connection before calling it unreachable."""
+RAY_CONNECT_TRIES = "RAY_gcs_server_port_wait_time_s"
+"""Ray's own budget for joining a cluster: attempts (each up to about 40 s) before it gives up on the head."""
+_RAY_ADDRESS = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>[0-9]{1,5})")
 
 
 def build_dataset(
@@ -180,40 +204,224 @@ def build_dataset(
     ``backend`` ``local``: ``workers`` processes on this machine (None: 1). ``ray``: every val episode and scene a
     Ray task, ``workers`` of them submitted at a time (None: twice the cluster's CPUs), on the cluster at
     ``address`` (see ``skena_bench.cluster.ray_session``; None: a Ray local to this build). The same files either way.
+
+    A build never destroys what it did not make. It writes into ``<out>.partial``, a folder it makes itself (one
+    already there is refused, left as it is), and moves the finished dataset into place. ``out`` must be new, an
+    empty folder, or a dataset (replaced only with ``overwrite``, which removes the old dataset's own files, those
+    its manifest lists, and keeps anything else in the folder); never the current folder or one above it. A build
+    that fails or is interrupted (Ctrl-C: ``RunInterrupted``) removes its ``<out>.partial`` and leaves ``out`` as
+    it was.
     """
     if backend not in ("local", "ray"):
         raise InvalidArgument(f"unknown backend {backend!r}; choose local or ray")
     if address is not None and backend != "ray":
         raise InvalidArgument(f"--address {address}: a Ray cluster's address is for --backend ray")
-    out = Path(out)
-    if (out / MANIFEST).exists() and not overwrite:
-        raise FileExistsError(f"{out} already holds a dataset; pass overwrite=True (--overwrite) to replace it")
+    if workers is not None and workers < 1:
+        raise InvalidArgument(f"--workers {workers}: give 1 or more (or leave it out)")
+    if materialise_train < 0:
+        raise InvalidArgument(f"--train-episodes {materialise_train}: give 0 or more")
+    head = ray_head(address) if backend == "ray" and address is not None else None
     cfg = config or DatasetConfig()
     if scene_dir is not None:
         count = len(imported_scene_files(scene_dir))
         needed = max(max(cfg.seen_scenes), max(cfg.unseen_scenes)) + 1
         if needed > count:
             raise InvalidArgument(f"--scene-dir {scene_dir} holds {count} scene(s); the config numbers {needed}")
-    if backend == "local":
-        return _build(out, cfg, materialise_train, workers or 1, progress, None, scene_dir)
-    with ray_session(address, workers or os.cpu_count() or 1, "dataset build --backend ray") as ray:
-        in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
-        return _build(out, cfg, materialise_train, in_flight, progress, ray, scene_dir)
+    target, old_files = _check_out(Path(out), overwrite)
+    tmp = target.with_name(target.name + PARTIAL)
+    try:
+        if head is not None:
+            check_reachable(address, *head)
+        if backend == "local":
+            _build_in(tmp, cfg, materialise_train, workers or 1, progress, None, scene_dir)
+        else:
+            with ExitStack() as session:
+                with _connect_budget(address):
+                    ray = session.enter_context(ray_session(address, workers or os.cpu_count() or 1,
+                                                            "dataset build --backend ray"))  # fmt: skip
+                in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
+                _build_in(tmp, cfg, materialise_train, in_flight, progress, ray, scene_dir)
+    except KeyboardInterrupt:
+        raise RunInterrupted(f"dataset build interrupted (Ctrl-C): {out} was not touched and nothing of this build "
+                             f"is left ({out}{PARTIAL} removed); run the command again to build") from None  # fmt: skip
+    _move_into_place(tmp, target, old_files, Path(out))
+    return Path(out) / MANIFEST
+
+
+def ray_head(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``HOST:PORT`` Ray address, None for ``auto``; InvalidArgument for anything else."""
+    if address == "auto":
+        return None
+    match = _RAY_ADDRESS.fullmatch(address)
+    if match is None or not 0 < int(match["port"]) < 65536:
+        raise InvalidArgument(f"--address {address!r} is not a Ray cluster's address: give auto (the cluster `ray "
+                              "start` started on this machine) or HOST:PORT of its head, e.g. 10.0.0.5:6379, or "
+                              "leave --address out to start a Ray local to this build")  # fmt: skip
+    return match["host"].strip("[]"), int(match["port"])
+
+
+def check_reachable(address: str, host: str, port: int, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """ClusterUnreachable unless something at ``host:port`` takes a TCP connection within ``timeout`` seconds:
+    Ray itself retries an absent head for many minutes before it gives up."""
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        why = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
+        raise ClusterUnreachable(
+            f"cannot connect to the Ray cluster at --address {address}: {why} (waited up to {timeout:.0f} s). Start "
+            "one with `ray start --head` (then --address auto on that machine, or HOST:PORT of the head elsewhere), "
+            "or leave --address out to start a Ray local to this build"
+        ) from None
+
+
+@contextmanager
+def _connect_budget(address: str | None) -> Iterator[None]:
+    """While joining the cluster at ``address``: one connection attempt (about 40 s) instead of Ray's 20, unless
+    the environment sets ``RAY_gcs_server_port_wait_time_s`` itself (Ray reads it as it joins a head)."""
+    if address is None or RAY_CONNECT_TRIES in os.environ:
+        yield
+        return
+    os.environ[RAY_CONNECT_TRIES] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(RAY_CONNECT_TRIES, None)
+
+
+def _check_out(out: Path, overwrite: bool) -> tuple[Path, list[str] | None]:
+    """The build's target folder (``out`` resolved) and the files of the dataset it holds to replace (None: no
+    dataset there, the folder new or empty); UserError for an ``out`` the build must not write."""
+    target = out.resolve()
+    here = Path.cwd().resolve()
+    if target == here or target in here.parents:
+        raise InvalidArgument(f"--out {out} is the current folder or one above it ({target}); build into a folder "
+                              f"of its own, e.g. --out {DATASET_NAME}-v{DATASET_VERSION}")  # fmt: skip
+    if target.exists() and not target.is_dir():
+        raise OutputInUse(f"--out {out} is a file, not a folder; give a new or empty folder for the dataset")
+    tmp = target.with_name(target.name + PARTIAL)
+    if tmp.exists() or tmp.is_symlink():
+        shown = f"{out}{PARTIAL}"
+        raise OutputInUse(f"{shown} already exists: left by an earlier build into {out} that was stopped, or "
+                          "something else of that name. This build does not touch it: look inside, remove it "
+                          f"(rm -r {shown}) and build again")  # fmt: skip
+    held = sorted(p.name for p in target.iterdir()) if target.is_dir() else []
+    if not held:
+        return target, None
+    files = _dataset_files(target)
+    if files is None:
+        shown = ", ".join(held[:3]) + (f" and {len(held) - 3} more" if len(held) > 3 else "")
+        raise OutputInUse(f"--out {out} is a folder holding {shown}, and no dataset (no readable {MANIFEST}); a "
+                          "build writes only into a new or empty folder, or replaces a dataset there with "
+                          "--overwrite, and never removes files it did not make: give another --out")  # fmt: skip
+    if not overwrite:
+        raise OutputInUse(f"{out} already holds a dataset; pass overwrite=True (--overwrite) to replace it (only the "
+                          "dataset's own files are removed), or give another --out")  # fmt: skip
+    return target, files
+
+
+def _dataset_files(folder: Path) -> list[str] | None:
+    """The files the dataset in ``folder`` holds, as its manifest lists them (any dataset version), or None when
+    there is no readable manifest."""
+    try:
+        data = json.loads((folder / MANIFEST).read_bytes())
+    except (OSError, ValueError):
+        return None
+    files = data.get("files") if isinstance(data, dict) else None
+    if not isinstance(files, dict) or not all(isinstance(rel, str) for rel in files):
+        return None
+    return sorted(files)
+
+
+def _inside(folder: Path, path: Path) -> bool:
+    """Whether ``path`` (symbolic links followed in its folders, not in its own name) lies inside ``folder``."""
+    return path.parent.resolve().is_relative_to(folder) and path.name not in ("", ".", "..")
+
+
+def _build_in(tmp: Path, *args: Any) -> None:
+    """``_build`` into ``tmp``, a folder made here; removed again if the build fails or is interrupted."""
+    try:
+        tmp.mkdir(parents=True)
+    except FileExistsError:  # another build of the same --out got there first
+        raise OutputInUse(f"{tmp} appeared as this build started (another build into the same --out?); this "
+                          "build leaves it as it is") from None  # fmt: skip
+    except OSError as exc:
+        raise InvalidArgument(f"cannot make {tmp} ({exc.strerror or exc}); give an --out you can write to") from None
+    try:
+        _build(tmp, *args)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def _move_into_place(tmp: Path, target: Path, old_files: list[str] | None, out: Path) -> None:
+    """The finished build in ``tmp`` as ``target``: renamed there when ``target`` is new, else the old dataset's
+    files (``old_files``) removed and the new ones moved in beside whatever else the folder holds, Ctrl-C held back
+    until that is done."""
+    if not target.exists():
+        tmp.rename(target)
+        return
+    new = sorted(p.relative_to(tmp).as_posix() for p in tmp.rglob("*") if not p.is_dir())
+    old = set(old_files or ()) | {MANIFEST}
+    blocked = [rel for rel in new if _blocks(target, rel, old)]
+    if blocked:
+        shutil.rmtree(tmp)
+        raise OutputInUse(f"{out / blocked[0]} is in the way of the new dataset and is not the old dataset's (its "
+                          "manifest does not list it); nothing was changed: move it away and build again")  # fmt: skip
+    with _sigint_held():
+        if old_files is not None:
+            _remove_dataset(target, old_files)
+        for rel in sorted(new, key=lambda r: r == MANIFEST):  # the manifest last: a folder with it is complete
+            (target / rel).parent.mkdir(parents=True, exist_ok=True)
+            shutil.move(tmp / rel, target / rel)
+        shutil.rmtree(tmp)  # its folders, empty now
+
+
+def _blocks(target: Path, rel: str, old: set[str]) -> bool:
+    """Whether something not the old dataset's sits where the new file ``rel`` (or one of its folders) goes."""
+    path = target / rel
+    if (path.exists() or path.is_symlink()) and rel not in old:
+        return True
+    return any(p.exists() and not p.is_dir() for p in path.parents if p != target and p.is_relative_to(target))
+
+
+def _remove_dataset(target: Path, files: list[str]) -> None:
+    """Remove the dataset in ``target``: its manifest, the files it lists, then its folders left empty; nothing
+    else (a listed path outside ``target``, or a folder, is left alone)."""
+    folders: set[Path] = set()
+    for rel in [MANIFEST, *files]:
+        path = target / rel
+        if _inside(target, path) and (path.is_file() or path.is_symlink()):
+            path.unlink()
+            folders.update(p for p in path.parents if p != target and p.is_relative_to(target))
+    for folder in sorted(folders, key=lambda p: len(p.parts), reverse=True):  # deepest first
+        if folder.is_dir() and not folder.is_symlink() and not any(folder.iterdir()):
+            folder.rmdir()
+
+
+@contextmanager
+def _sigint_held() -> Iterator[None]:
+    """Ctrl-C (SIGINT) held back while the block runs, delivered when it ends (where the platform can)."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def _build(
-    out: Path,
+    tmp: Path,
     cfg: DatasetConfig,
     materialise_train: int,
     workers: int,
     progress: bool,
     ray: ModuleType | None,
     scene_dir: str | Path | None = None,
-) -> Path:
-    tmp = out.with_name(out.name + ".partial")
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    (tmp / "episodes").mkdir(parents=True)
+) -> None:
+    """Write the whole dataset, its manifest last, into the empty folder ``tmp``."""
+    (tmp / "episodes").mkdir()
     counts: Counter = Counter()
     files: dict[str, str] = {}
     stored_scenes: str | None = None
@@ -280,7 +488,3 @@ def _build(
         dataset_hash=dataset_hash(files, scenes),
     )
     (tmp / MANIFEST).write_bytes(manifest.to_bytes())
-    if out.exists():
-        shutil.rmtree(out)
-    tmp.rename(out)
-    return out / MANIFEST

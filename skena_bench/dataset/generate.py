@@ -8,6 +8,7 @@ train episodes on demand through the same function, so the two never drift apart
 from __future__ import annotations
 
 import dataclasses
+import numbers
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -59,15 +60,29 @@ class DatasetConfig:
 
     def __post_init__(self) -> None:
         if set(self.seen_scenes) & set(self.unseen_scenes):
-            raise ValueError("a scene cannot be both seen and unseen")
+            raise InvalidArgument("a scene cannot be both seen and unseen")
         if not self.seen_scenes or not self.unseen_scenes:
-            raise ValueError("a dataset needs at least one seen and one unseen scene")
+            raise InvalidArgument("a dataset needs at least one seen and one unseen scene")
+        if not _whole(self.seed, 0):
+            raise InvalidArgument(f"--seed {self.seed}: a seed is a whole number 0 or more (numpy's seed sequences "
+                                  "take no negative numbers); give e.g. --seed 0")  # fmt: skip
+        if not _whole(self.val_episodes, 1):
+            raise InvalidArgument(f"--val-episodes {self.val_episodes}: each val split needs at least 1 episode; "
+                                  "give 1 or more (the default is 400)")  # fmt: skip
+        if not _whole(self.train_episodes, 0):
+            raise InvalidArgument(f"train_episodes {self.train_episodes}: give 0 or more")
+        if not _whole(self.max_redraws, 1):
+            raise InvalidArgument(f"max_redraws {self.max_redraws}: give 1 or more")
+        negative = [s for s in (*self.seen_scenes, *self.unseen_scenes) if not _whole(s, 0)]
+        if negative:
+            raise InvalidArgument(f"scene number {negative[0]}: scene numbers (seeds) are whole numbers 0 or more")
 
     @classmethod
     def with_scene_count(cls, total: int, **kwargs: Any) -> DatasetConfig:
         """The default seeds cut down (or extended) to ``total`` scenes, split 60:11 as in the paper."""
-        if total < 2:
-            raise ValueError("--scenes needs at least 2 (one seen, one unseen)")
+        if not _whole(total, 2):
+            raise InvalidArgument(f"--scenes {total}: a dataset needs at least 2 scenes (one seen, one unseen); "
+                                  "give --scenes 2 or more (the default is 71: 60 seen, 11 unseen)")  # fmt: skip
         unseen = max(1, round(total * 11 / 71))
         seen = total - unseen
         return cls(
@@ -94,6 +109,11 @@ class DatasetConfig:
         """The seed of the scene episode ``index`` of ``group`` lies in (the scenes taken in turn)."""
         seeds = self.scene_seeds(group)
         return seeds[index % len(seeds)]
+
+
+def _whole(value: object, least: int) -> bool:
+    """Whether ``value`` is a whole number (an int or a numpy integer, not a bool) of at least ``least``."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= least
 
 
 def expert_solves(

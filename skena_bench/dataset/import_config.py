@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from skena_bench.errors import UserError
@@ -31,7 +32,9 @@ class ImportOptions:
     def check(self) -> None:
         if self.up not in ("auto", "y", "z"):
             raise MeshImportError(f"--up {self.up!r}; give y, z or auto")
-        if not self.scale > 0:
+        if not (self.scale > 0 and math.isfinite(self.scale)):
             raise MeshImportError(f"--scale {self.scale}; give a positive factor (0.01 for centimetres)")
+        if not (self.min_floor_area >= 0 and math.isfinite(self.min_floor_area)):
+            raise MeshImportError(f"--min-floor-area {self.min_floor_area}; give an area in m^2, 0 or more")
         if self.floor is not None and self.floor < 0:
             raise MeshImportError(f"--floor {self.floor}; floors count from 0, the lowest")

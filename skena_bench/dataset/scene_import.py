@@ -37,6 +37,7 @@ from scipy import ndimage
 from skena_bench.config import TaskConfig
 from skena_bench.core import sha256_file
 from skena_bench.dataset.import_config import ImportOptions, MeshImportError
+from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.types import Mesh, Room, Scene, signed_area
 
 FORMATS = (".glb", ".gltf", ".obj", ".ply")
@@ -88,12 +89,21 @@ def read_triangles(path: Path) -> Triangles:
         raise MeshImportError(f"{path} cannot be read as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
         raise MeshImportError(f"{path} holds no triangles (a point cloud or an empty file?)")
+    vertices = np.asarray(mesh.vertices, np.float64)
+    bad = ~np.isfinite(vertices).all(axis=1)
+    if bad.any():
+        first = int(np.argmax(bad))
+        raise MeshImportError(
+            f"{path}: {int(bad.sum())} of {len(vertices)} vertices have NaN or infinite coordinates (the first: "
+            f"vertex {first}, {tuple(float(v) for v in vertices[first])}), so the model has no size or floor to "
+            "measure; repair or re-export the mesh (e.g. in Blender) and import it again"
+        )
     try:
         visual = mesh.visual if mesh.visual.kind != "texture" else mesh.visual.to_color()
         colors = np.asarray(visual.face_colors, dtype=np.float64)[:, :3] / 255.0
     except Exception:  # no colours, or a texture trimesh cannot sample: grey
         colors = np.full((len(mesh.faces), 3), 0.7)
-    return Triangles(np.asarray(mesh.vertices, np.float64), np.asarray(mesh.faces, np.int64), colors)
+    return Triangles(vertices, np.asarray(mesh.faces, np.int64), colors)
 
 
 def to_z_up(tri: Triangles, up: str, suffix: str) -> str:
@@ -355,7 +365,14 @@ def import_scenes(paths: list[str | Path], out: str | Path, options: ImportOptio
                   log=print) -> list[Path]:  # fmt: skip
     """Import every mesh file of ``paths`` into ``out`` (``<name>.json.gz`` and ``index.json``); the scene files."""
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise InvalidArgument(f"--out {out} is a file, not a folder; give a folder for the scene files (new, or one "
+                              "an earlier import wrote)")  # fmt: skip
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InvalidArgument(f"--out {out}: cannot make the folder ({exc.strerror or exc}); give a folder path "
+                              "you can write to") from None  # fmt: skip
     index_path = out / "index.json"
     index = json.loads(index_path.read_text()) if index_path.is_file() else {"format": "skena-scenes", "scenes": {}}
     written = []

@@ -10,6 +10,7 @@ import numpy as np
 
 from skena_bench.dataset.splits import VAL_SPLITS, split_style
 from skena_bench.dataset.store import Dataset
+from skena_bench.errors import InvalidArgument
 from skena_bench.plotting import pyplot, save_figure
 
 DISTANCE_BINS = (5, 10, 15, 20, 25, 30)
@@ -69,10 +70,25 @@ def format_stats(stats: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _figure_problem(out: Path, formats: dict[str, str]) -> str | None:
+    """Why the figure cannot be written to ``out`` (a folder, no picture format, a file on the way), or None."""
+    if out.is_dir():
+        return f"is a folder; give a file name such as {out / 'stats.png'}"
+    if out.suffix.lower().lstrip(".") not in formats:
+        return f"has no picture format matplotlib writes ({out.suffix or 'no suffix'}); end it in .png, .pdf or .svg"
+    blocking = [p for p in out.parents if p.exists() and not p.is_dir()]
+    return f"cannot be written: {blocking[0]} is a file, not a folder" if blocking else None
+
+
 def stats_figure(dataset: Dataset, out: str | Path) -> Path:
     """Histograms of d0, rooms crossed and strokes per sketch for the val splits."""
+    out = Path(out)
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4))
+    problem = _figure_problem(out, fig.canvas.get_supported_filetypes())
+    if problem:
+        plt.close(fig)
+        raise InvalidArgument(f"--figure {out} {problem}")
     for name in VAL_SPLITS:
         eps = dataset.split(name).episodes
         if name.endswith("_low"):
