@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+import struct
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -78,36 +79,70 @@ def find_markers(image: np.ndarray) -> FoundMarkers:
     )
 
 
-MAX_PIXELS = 400_000_000
-"""Larger images are refused: no scan of a drawing needs more, and decoding one would take gigabytes."""
+MAX_PIXELS = 100_000_000
+"""Larger drawings are refused: a 10000 x 10000 scan is the most any needs, and decoding more takes gigabytes."""
+MAX_STORED_PIXELS = 16_000_000
+"""Larger stored sketches are refused (4000 x 4000; import stores them at most 1024 pixels a side)."""
 WORK_SIZE = 1024
 """Markers are found on the drawing downscaled to at most this many pixels a side."""
+PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def png_size(path: Path) -> tuple[int, int] | None:
+    """(width, height) that a PNG file's header declares, read without decoding; None for a file that is no PNG.
+
+    MarkerError for a PNG cut short before its header ends.
+    """
+    with open(path, "rb") as f:
+        head = f.read(24)  # the signature, then the IHDR chunk's length and type, then width and height
+    if not head.startswith(PNG_SIGNATURE):
+        return None
+    if len(head) < 24 or head[12:16] != b"IHDR":
+        raise MarkerError(f"{path} is a broken PNG: its header is cut short or missing; export the drawing again")
+    width, height = struct.unpack(">II", head[16:24])
+    return width, height
+
+
+def _refuse_larger(path: Path, width: int, height: int, max_pixels: int, what: str) -> None:
+    """MarkerError when ``width`` x ``height`` is more than ``max_pixels``, before anything is decoded."""
+    if width * height > max_pixels:
+        raise MarkerError(f"{path} declares {width} x {height} pixels, more than the {max_pixels / 1e6:g} megapixels "
+                          f"{what}")  # fmt: skip
 
 
 def read_drawing(path: str | Path, max_side: int = WORK_SIZE) -> np.ndarray:
     """A drawing as RGB uint8 on white paper (transparency filled white), downscaled to at most ``max_side``.
 
-    JPEGs are decoded at a reduced scale directly; other formats are decoded once and reduced at
-    once, so a 10000 x 10000 scan never exists as more than one full-size 8-bit copy.
+    The size is checked from the file's header before anything is decoded (a tiny file can declare 100000 x 100000
+    pixels). JPEGs are decoded at a reduced scale directly; other formats are decoded once and reduced at
+    once, so a 10000 x 10000 scan never exists as more than one full-size 8-bit copy. MarkerError names the file
+    and what is wrong with it when it is too large, not an image, or broken.
     """
     import warnings
 
-    from PIL import Image, UnidentifiedImageError
+    from PIL import Image
 
     path = Path(path)
+    too_large = "a drawing may have; scan or export it at 1000-2000 pixels a side"
     try:
+        declared = png_size(path)
+        if declared is not None:
+            _refuse_larger(path, *declared, MAX_PIXELS, too_large)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit is below
             image = Image.open(path)
-            if image.width * image.height > MAX_PIXELS:
-                raise MarkerError(
-                    f"{path} is {image.width} x {image.height} pixels; scan or export the drawing at most "
-                    f"{MAX_PIXELS // 1_000_000} megapixels (1000-2000 pixels a side is plenty)"
-                )
+            _refuse_larger(path, image.width, image.height, MAX_PIXELS, too_large)
             image.draft("RGB", (max_side, max_side))
             image.thumbnail((max_side, max_side), Image.Resampling.LANCZOS)
-    except (UnidentifiedImageError, OSError) as exc:
-        raise MarkerError(f"cannot read {path} as an image ({exc}); give a PNG or JPEG file") from None
+            image.load()  # thumbnail decodes only what it shrinks: a small broken file fails here, not later
+    except MarkerError:
+        raise
+    except Image.DecompressionBombError as exc:  # Pillow's own limit, above ours, for formats we do not read
+        raise MarkerError(f"{path} declares too many pixels ({exc}); scan or export the drawing at 1000-2000 pixels "
+                          "a side") from None  # fmt: skip
+    except (OSError, ValueError, SyntaxError) as exc:  # Pillow raises SyntaxError for some broken headers
+        raise MarkerError(f"cannot read {path} as an image ({exc}): it is not a picture, or it is cut short or "
+                          "corrupt; give a PNG or JPEG file") from None  # fmt: skip
     if image.mode in ("RGBA", "LA", "PA") or (image.mode == "P" and "transparency" in image.info):
         paper = Image.new("RGBA", image.size, (255, 255, 255, 255))
         image = Image.alpha_composite(paper, image.convert("RGBA"))
@@ -186,13 +221,30 @@ def stored_user_sketches(store: str | Path, split: str) -> dict[str, str]:
 
 
 def load_user_sketch(store: str | Path, split: str, episode_id: str) -> tuple[np.ndarray, dict] | None:
-    """(RGB image, metadata) of a stored user sketch for the episode, or None when there is none."""
+    """(RGB image, metadata) of a stored user sketch for the episode, or None when there is none.
+
+    MarkerError naming the file when the metadata or the image is unreadable, or the image is no PNG or declares
+    more than ``MAX_STORED_PIXELS`` (checked from its header, before it is decoded).
+    """
     safe = file_stem(episode_id)
     meta_path = Path(store) / split / f"{safe}.json"
     if not meta_path.is_file():
         return None
-    meta = json.loads(meta_path.read_text())
-    bgr = cv2.imread(str(meta_path.parent / meta["sketch_file"]), cv2.IMREAD_COLOR)
-    if bgr is None:
+    again = (
+        f"import the sketch again (skena-bench sketch import, or skena-bench draw --overwrite) or delete {meta_path}"
+    )
+    try:
+        meta = json.loads(meta_path.read_text())
+        image_path = meta_path.parent / meta["sketch_file"]
+    except (OSError, ValueError, TypeError, KeyError) as exc:
+        raise MarkerError(f"cannot read the user sketch metadata {meta_path} ({exc!r}); {again}") from None
+    if not image_path.is_file():
         raise MarkerError(f"user sketch image for {episode_id} is missing beside {meta_path}")
+    declared = png_size(image_path)
+    if declared is None:
+        raise MarkerError(f"the user sketch image {image_path} is no PNG; {again}")
+    _refuse_larger(image_path, *declared, MAX_STORED_PIXELS, f"a stored sketch may have; {again}")
+    bgr = cv2.imdecode(np.frombuffer(image_path.read_bytes(), np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise MarkerError(f"the user sketch image {image_path} cannot be decoded (cut short or corrupt); {again}")
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), meta

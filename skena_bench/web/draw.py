@@ -10,7 +10,8 @@ kept beside it as JSON. ``gymnasium.make("skena/SkeNa-v1", split=..., user_sketc
 episode with the drawn sketch.
 
 The server (FastAPI) binds 127.0.0.1 unless told otherwise, serves only its fixed routes (no path comes from the
-request), and refuses strokes that are malformed or outside the canvas with 422.
+request), and refuses strokes that are malformed or outside the canvas with 422, and a body larger than the largest
+drawing its limits allow with 413 before reading it (``skena_bench.web.play.PageGuard``).
 """
 
 from __future__ import annotations
@@ -24,14 +25,14 @@ from typing import Any, Literal
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, Field, FiniteFloat
 
 from skena_bench.core import Episode, file_stem
 from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers
 from skena_bench.sketch.topdown import View, draw_layout
-from skena_bench.web.play import depth_image, png_base64, png_bytes, start_server
+from skena_bench.web.play import depth_image, page_app, png_base64, png_bytes, start_server
 
 CANVAS = 512
 """Side of the drawing canvas in pixels (the stored sketch is resized to the env's sketch size)."""
@@ -39,14 +40,21 @@ INK = (30, 30, 30)
 """RGB of the pen, as the page draws it."""
 MAX_STROKES = 5000
 MAX_POINTS = 20000
+"""Most points of one stroke."""
+MAX_DRAWING_POINTS = MAX_POINTS * 10
+"""Most points of a whole drawing."""
+MAX_BODY = MAX_DRAWING_POINTS * 32 + MAX_STROKES * 64
+"""The largest body ``POST /api/save`` takes, in bytes: the largest drawing the limits allow, a point as up to 32
+bytes (``[1023.123456,-511.123456],``; the page sends tenths of a pixel, half that) and a stroke's other fields as
+up to 64 (``{"tool":"eraser","width":24.5,"points":[]},``). About 6.7 MB."""
 
 
 class Stroke(BaseModel):
     """One pen or eraser polyline, in canvas pixels."""
 
     tool: Literal["pen", "eraser"]
-    width: float = Field(ge=1, le=64)
-    points: list[tuple[float, float]] = Field(min_length=1, max_length=MAX_POINTS)
+    width: FiniteFloat = Field(ge=1, le=64)
+    points: list[tuple[FiniteFloat, FiniteFloat]] = Field(min_length=1, max_length=MAX_POINTS)
 
 
 class Drawing(BaseModel):
@@ -122,11 +130,11 @@ def _check_strokes(drawing: Drawing, size: int = CANVAS) -> str | None:
     """Why a drawing cannot be stored, or None."""
     if not any(s.tool == "pen" for s in drawing.strokes):
         return "nothing is drawn: draw the walls and rooms with the pen before saving"
-    if sum(len(s.points) for s in drawing.strokes) > MAX_POINTS * 10:
-        return f"the drawing has more than {MAX_POINTS * 10} points; simplify it"
+    if sum(len(s.points) for s in drawing.strokes) > MAX_DRAWING_POINTS:
+        return f"the drawing has more than {MAX_DRAWING_POINTS} points; simplify it"
     for i, s in enumerate(drawing.strokes):
         p = np.asarray(s.points, dtype=np.float64)
-        if not np.isfinite(p).all() or (p < -size).any() or (p > 2 * size).any():
+        if (p < -size).any() or (p > 2 * size).any():
             return f"stroke {i} has points outside the {size} x {size} canvas"
     return None
 
@@ -249,12 +257,12 @@ def save(task: DrawTask, drawing: Drawing, sketch_size: int = 256) -> Path:
 
 def make_app(task: DrawTask):
     """The FastAPI app of one drawing session."""
-    from fastapi import FastAPI, HTTPException
+    from fastapi import HTTPException
     from fastapi.responses import HTMLResponse, Response
 
     from skena_bench.errors import UserError
 
-    app = FastAPI(title="skena-bench draw", docs_url=None, redoc_url=None, openapi_url=None)
+    app = page_app("skena-bench draw", MAX_BODY)
 
     @app.get("/", response_class=HTMLResponse)
     def page() -> str:

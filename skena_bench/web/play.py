@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import base64
 import contextlib
+import json
 import os
 import queue
 from multiprocessing.managers import BaseManager
@@ -80,15 +81,103 @@ def png_base64(image: np.ndarray) -> str:
     return base64.b64encode(png_bytes(image)).decode()
 
 
+def check_port(port: int) -> None:
+    """InvalidArgument unless a page can be served on ``port`` and reached at the URL that names it (1..65535)."""
+    if not 1 <= port <= 65535:
+        raise InvalidArgument(f"--port {port} is outside 1..65535; give a free port, e.g. --port 8765")
+
+
+def page_hosts(host: str, port: int) -> frozenset[str]:
+    """The ``Host`` headers a page served on ``host``:``port`` answers: this machine's names, and ``host`` itself."""
+    names = {"127.0.0.1", "localhost", (f"[{host}]" if ":" in host else host).lower()}
+    return frozenset({f"{name}:{port}" for name in names} | (names if port == 80 else set()))
+
+
+class PageGuard:
+    """The page's app behind the checks every page server makes before the app sees a request (an ASGI app).
+
+    A request is answered only when its ``Host`` is one of ``page_hosts`` (so a web page elsewhere that rebinds its
+    own name to 127.0.0.1 cannot drive the session: 421), and its body is at most the app's ``max_body`` bytes
+    (see ``page_app``): refused from its Content-Length before a byte is read, or as soon as the streamed bytes
+    pass the limit (413).
+    """
+
+    def __init__(self, app, host: str, port: int):
+        self.app, self.hosts, self.max_body = app, page_hosts(host, port), int(app.state.max_body)
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        hosts = [value.decode("latin-1").lower() for key, value in scope["headers"] if key == b"host"]
+        lengths = [value for key, value in scope["headers"] if key == b"content-length"]
+        if len(hosts) != 1 or hosts[0] not in self.hosts:
+            asked = ", ".join(hosts) or "none"
+            await _refuse(send, 421, f"this page answers only requests for {' or '.join(sorted(self.hosts))} "
+                                     f"(the request's Host: {asked})")  # fmt: skip
+            return
+        if any(int(length) > self.max_body for length in lengths):  # h11 has refused lengths not a number
+            await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
+            return
+        messages, size = [], 0
+        while True:  # read the body here, so that no more than max_body bytes of it are ever held
+            message = await receive()
+            messages.append(message)
+            size += len(message.get("body", b""))
+            if size > self.max_body:
+                await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
+                return
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                break
+
+        async def replay():
+            return messages.pop(0) if messages else await receive()
+
+        await self.app(scope, replay, send)
+
+
+async def _refuse(send, status: int, reason: str) -> None:
+    """Answer ``status`` with ``{"detail": reason}``, as the pages' own refusals do."""
+    body = json.dumps({"detail": reason}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+               (b"connection", b"close")]  # fmt: skip
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+def page_app(title: str, max_body: int):
+    """A FastAPI app for a page that takes bodies of at most ``max_body`` bytes (its ``PageGuard`` refuses larger
+    ones): no docs routes, and a body that does not validate refused with 422 and one line naming each bad field
+    (FastAPI's own answer echoes the values, and fails with a 500 on NaN or 1e400)."""
+    from fastapi import FastAPI
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+
+    app = FastAPI(title=title, docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.max_body = max_body
+
+    @app.exception_handler(RequestValidationError)
+    async def refuse(request, exc: RequestValidationError) -> JSONResponse:
+        problems = "; ".join(f"{'.'.join(str(k) for k in e['loc'])}: {e['msg']}" for e in exc.errors())
+        return JSONResponse({"detail": problems}, status_code=422)
+
+    return app
+
+
 def start_server(app, host: str, port: int, name: str):
-    """Serve ``app`` with uvicorn from a daemon thread; (server, thread) once it answers. InvalidArgument when it
-    cannot serve there (the port in use, say) instead of waiting for a server that never starts."""
+    """Serve ``app`` behind a ``PageGuard`` with uvicorn from a daemon thread; (server, thread) once it answers.
+
+    InvalidArgument for a port outside 1..65535, or when it cannot serve there (the port in use, say) instead of
+    waiting for a server that never starts.
+    """
     import threading
     import time
 
     import uvicorn
 
-    server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    check_port(port)
+    server = uvicorn.Server(uvicorn.Config(PageGuard(app, host, port), host=host, port=port,
+                                           log_level="warning"))  # fmt: skip
 
     def run() -> None:
         with contextlib.suppress(SystemExit):  # uvicorn exits when it cannot bind (and logs why); reported below
@@ -114,6 +203,7 @@ class HumanAgent:
     name = "human"
     version = "1"
     privileged = False
+    warmup = False  # an act() shows a page to the person: no warm-up on a blank observation
 
     def __init__(self, checkpoint: str | None = None):
         address, authkey = os.environ.get(ADDRESS_VARIABLE), os.environ.get(AUTHKEY_VARIABLE)
@@ -132,7 +222,7 @@ class HumanAgent:
         self._step = 0
 
     def reset(self, start: EpisodeStart) -> None:
-        self._episode = {"episode_id": start.episode.episode_id, "max_steps": start.task.max_steps}
+        self._episode = {"episode_id": start.episode_id, "max_steps": start.task.max_steps}
         self._step = 0
 
     def act(self, observation: dict[str, Any]) -> int:
@@ -179,9 +269,13 @@ def run_play(
     from skena_bench.sim.renderer import renderer_class
     from skena_bench.web.server import PlayState, make_app
 
+    check_port(port)  # before the channel and the run start, as start_server checks it for every page
+    results = Path(out)
+    if results.exists():  # the runner's refusal would suggest --overwrite, which play has not
+        raise InvalidArgument(f"{results} already exists: that session is over, and play never replaces a results "
+                              "file; give another --out to play again")  # fmt: skip
     address, authkey = serve_channel()
     os.environ[ADDRESS_VARIABLE], os.environ[AUTHKEY_VARIABLE] = address, authkey  # the worker inherits them
-    results = Path(out)
     records = results.with_name(results.stem + "_records")
     config = EvalConfig(agent="human", split=split, episodes=episodes, out=str(results), resume=resume, data=data,
                         renderer=renderer, resolution=resolution, record=str(records), step_timeout=0,

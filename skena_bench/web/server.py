@@ -1,10 +1,11 @@
 """The play page's server (FastAPI): the observation to show, the person's action, finished episodes' pictures.
 
 Routes: ``GET /`` the page; ``GET /api/state`` what to show now (the sketch, depth and RGB of the current step, or
-the summary of the episode that just ended, or that the run is over); ``POST /api/action`` one of the four actions
-(anything else is refused with 422, and an action when none is awaited with 409); ``GET /records/{name}`` a
-picture the recorder wrote after an episode (names outside the record folder are refused with 404). Bound to
-127.0.0.1 unless ``--host`` says otherwise.
+the summary of the episode that just ended, or that the run is over); ``POST /api/action`` one of the four actions,
+a JSON integer 0..3 (anything else, ``"1"``, ``true`` or ``1.0`` too, is refused with 422, and an action when none
+is awaited with 409); ``GET /records/{name}`` a picture the recorder wrote after an episode (names outside the
+record folder are refused with 404, a name holding a NUL byte with 400). Bound to 127.0.0.1 unless ``--host`` says
+otherwise; served behind ``skena_bench.web.play.PageGuard``.
 """
 
 from __future__ import annotations
@@ -14,20 +15,22 @@ import queue
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from skena_bench.core import file_stem
 from skena_bench.web import play
 
 ACTIONS = {0: "STOP", 1: "MOVE_FORWARD", 2: "TURN_LEFT", 3: "TURN_RIGHT"}
+MAX_BODY = 1024
+"""The largest body the server takes, in bytes: an action is ``{"action": 3}``."""
 
 
 class Action(BaseModel):
     """The body of ``POST /api/action``."""
 
-    action: int
+    action: Annotated[int, Field(strict=True, ge=0, le=3)]  # strict: "1", true and 1.0 are not actions
 
 
 @dataclass
@@ -78,10 +81,10 @@ class PlayState:
 
 def make_app(state: PlayState):
     """The FastAPI app of one play session."""
-    from fastapi import FastAPI, HTTPException
+    from fastapi import HTTPException
     from fastapi.responses import FileResponse, HTMLResponse
 
-    app = FastAPI(title="skena-bench play", docs_url=None, redoc_url=None, openapi_url=None)
+    app = play.page_app("skena-bench play", MAX_BODY)
 
     @app.get("/", response_class=HTMLResponse)
     def page() -> str:
@@ -100,8 +103,6 @@ def make_app(state: PlayState):
 
     @app.post("/api/action")
     def act(body: Action) -> dict[str, Any]:
-        if body.action not in ACTIONS:
-            raise HTTPException(422, f"action {body.action} is none of {ACTIONS}")
         with state.lock:
             if state.current is None or state.current.get("answered"):
                 raise HTTPException(409, "no step is waiting for an action")
@@ -111,6 +112,8 @@ def make_app(state: PlayState):
 
     @app.get("/records/{name}")
     def picture(name: str):
+        if "\x00" in name:  # Path would raise on it
+            raise HTTPException(400, "a picture's name holds no NUL byte (%00)")
         root = state.records.resolve()
         path = (root / name).resolve()
         if path.parent != root or path.suffix != ".png" or not path.is_file():
