@@ -136,6 +136,16 @@ def user_drawing(blue: int = 1, purple: int = 1, arrow: bool = True) -> np.ndarr
     return img
 
 
+def write(directory, name: str, data) -> str:
+    """``data`` (text, or JSON-ready) written to ``directory/name``, the folder made if need be; the path."""
+    import json
+
+    directory.mkdir(parents=True, exist_ok=True)
+    path = directory / name
+    path.write_text(data if isinstance(data, str) else json.dumps(data))
+    return str(path)
+
+
 def evaluate(tmp_path, name: str = "r.json", **kwargs):
     """The runner's results for ``EvalConfig(**kwargs)`` on val_unseen_high at 32 px, written to ``tmp_path/name``."""
     from skena_bench.eval.runner import EvalConfig, run_eval

@@ -6,8 +6,8 @@ Results files are built here from hand-made episodes played through ``metrics.Ep
 
 import copy
 import csv
-import json
 import re
+from functools import cache
 
 import pandas as pd
 import pytest
@@ -18,15 +18,17 @@ from skena_bench.dataset.store import Dataset
 from skena_bench.eval.leaderboard import runs_table, write_leaderboard
 from skena_bench.eval.schema import SCHEMA_VERSION, SchemaError, load_results, validate
 from skena_bench.metrics import EpisodeMeasure, aggregate, soft_spl_paper
+from tests.conftest import write
 
 SPLIT = "val_unseen_high"
 FINAL_DTG = {"success": 0.6, "near": 1.5, "lost": 4.0}
 """Where each kind of hand-made episode ends: a success at 1 m, a STOP 1.5 m short, a walk that never stops."""
 
 
-def play(index: int, episode_id: str, scene_id: str = "proc-00000", outcome: str = "success", error=None) -> dict:
+def play(index: int, episode_id: str, scene_id: str = "proc-00000", outcome: str = "success", error=None,
+         d0: float | None = None, sketch_sha256: str | None = None) -> dict:  # fmt: skip
     """The record of a hand-made episode: a blocked move, a walk 20 % longer than its progress, then STOP or not."""
-    d0, final, steps = 6.0 + index % 5, FINAL_DTG[outcome], 10 + index % 7
+    d0, final, steps = d0 or 6.0 + index % 5, FINAL_DTG[outcome], 10 + index % 7
     measure = EpisodeMeasure(geodesic_distance=d0)
     measure.update(0.0, collided=True, distance_to_goal=d0)
     for k in range(1, steps + 1):
@@ -38,7 +40,19 @@ def play(index: int, episode_id: str, scene_id: str = "proc-00000", outcome: str
         result.update(success=0.0, spl=0.0, success_at=dict.fromkeys(result["success_at"], 0.0))
         result["soft_spl_paper"] = soft_spl_paper(0.0, d0, result["dtg"], result["path_length"])
     return {"episode_id": episode_id, "index": index, "scene_id": scene_id, "seed": 1000 + index, **result,
-            "wall_time": 0.01 * (1 + index % 3), "error": error}  # fmt: skip
+            "wall_time": 0.01 * (1 + index % 3), "error": error, "sketch_sha256": sketch_sha256}  # fmt: skip
+
+
+def played(i: int, episode, outcome: str = "success") -> dict:
+    """``play`` on episode ``i`` of the embedded split, with the dataset's d0 and sketch, as the leaderboard checks."""
+    sketch = embedded_sketches()[episode.info["sketch_file"]]
+    return play(i, episode.episode_id, episode.scene_id, outcome, d0=episode.geodesic_distance, sketch_sha256=sketch)
+
+
+@cache
+def embedded_sketches() -> dict[str, str]:
+    """The embedded manifest's sha256 of each file (the sketches among them), by path."""
+    return Dataset().manifest.files
 
 
 def honest_aggregates(records: list[dict]) -> dict:
@@ -58,7 +72,8 @@ def split_episodes(embedded):
 
 
 def embedded_block(embedded, **changes) -> dict:
-    block = {"name": "sor-procedural", "version": embedded.version, "hash": embedded.hash, "split_hash": "cd" * 32,
+    block = {"name": "sor-procedural", "version": embedded.version, "hash": embedded.hash,
+             "split_hash": embedded.check_split(SPLIT).split_hash,
              "split_episodes": len(embedded.split(SPLIT)), "comparable": True}  # fmt: skip
     return {**block, **changes}
 
@@ -70,11 +85,11 @@ def other_dataset(n: int | None) -> dict:
 
 def results_file(records, dataset, *, name="alpha", spec=None, version="1", privileged=False,
                  distribution="alpha-agents", end="2026-01-01T00:00:00+00:00", checkpoint_sha256=None):  # fmt: skip
-    """A version-2 results file holding ``records``, with aggregates from ``metrics.aggregate``."""
+    """A results file of this version holding ``records``, with aggregates from ``metrics.aggregate``."""
     return {
         "schema_version": SCHEMA_VERSION,
         "benchmark": {"name": "skena-bench", "version": "0.1.0"},
-        "task": {"version": "1", "config": TaskConfig().to_dict()},
+        "task": {"version": "1", "config": TaskConfig().with_resolution(32).to_dict()},
         "dataset": dataset,
         "split": SPLIT,
         "agent": {
@@ -110,8 +125,7 @@ def results_file(records, dataset, *, name="alpha", spec=None, version="1", priv
 def split_run(split_episodes, successes: int, **kwargs) -> dict:
     """A complete run of the embedded split: the first ``successes`` episodes succeed, the rest fail."""
     records = [
-        play(i, e.episode_id, e.scene_id, "success" if i < successes else ("near", "lost")[i % 2])
-        for i, e in enumerate(split_episodes)
+        played(i, e, "success" if i < successes else ("near", "lost")[i % 2]) for i, e in enumerate(split_episodes)
     ]
     return results_file(records, kwargs.pop("dataset"), **kwargs)
 
@@ -129,18 +143,11 @@ def full(embedded, split_episodes):
     return split_run(split_episodes, 40, dataset=embedded_block(embedded))
 
 
-def write(directory, name: str, data) -> str:
-    directory.mkdir(parents=True, exist_ok=True)
-    path = directory / name
-    path.write_text(data if isinstance(data, str) else json.dumps(data))
-    return str(path)
-
-
 # --- validate: the schema -------------------------------------------------------------------
 
 
 def test_validate_accepts_honest_files(small, full):
-    assert validate(small)["schema_version"] == SCHEMA_VERSION == 2
+    assert validate(small)["schema_version"] == SCHEMA_VERSION == 3
     assert validate(full)["aggregates"]["success"]["mean"] == 10.0
     assert small["aggregates"]["errors"] == 1 and small["episodes"][3]["success"] == 0.0
 
@@ -309,12 +316,14 @@ def as_version_1(data: dict) -> dict:
     old["aggregates"].pop("soft_spl_paper")
     for record in old["episodes"]:
         record.pop("soft_spl_paper")
+        record.pop("sketch_sha256")
     return old
 
 
 def test_migration_1_to_2_computes_soft_spl_paper(small):
     migrated = validate(as_version_1(small))
-    assert migrated["schema_version"] == 2
+    assert migrated["schema_version"] == SCHEMA_VERSION
+    assert all(r["sketch_sha256"] is None for r in migrated["episodes"])  # version 2 to 3: not known
     success, near, lost, failed = migrated["episodes"]
     assert success["soft_spl_paper"] == success["spl"] > 0 and success["spl"] != success["soft_spl"]
     assert near["soft_spl_paper"] == near["soft_spl"] > 0 and lost["soft_spl_paper"] == lost["soft_spl"]
@@ -365,26 +374,26 @@ def test_old_rollout_files_are_migrated(small):
 
 def test_leaderboard_ranks_marks_and_dedupes(tmp_path, embedded, split_episodes):
     runs, data = tmp_path / "runs", embedded_block(embedded)
-    write(runs, "a_old.json", split_run(split_episodes, 40, dataset=data, end="2026-01-01"))
-    write(runs, "a_new.json", split_run(split_episodes, 120, dataset=data, end="2026-02-01"))
+    write(runs, "a_old.json", split_run(split_episodes, 120, dataset=data, end="2026-01-01"))
+    write(runs, "a_new.json", split_run(split_episodes, 120, dataset=data, end="2026-02-01"))  # the same records
     write(runs, "b.json", split_run(split_episodes, 80, dataset=data, name="beta", end="2026-01-05"))
     write(runs, "o.json", split_run(split_episodes, 400, dataset=data, name="oracle", privileged=True,
                                     distribution="skena-bench"))  # fmt: skip
     records = [play(i, f"g{i}", outcome="success" if i else "near") for i in range(4)]
     write(runs, "g.json", results_file(records, other_dataset(4), name="gamma"))
-    with pytest.warns(UserWarning, match="older submission of alpha 1"):
+    with pytest.warns(UserWarning, match=r"a_new.json: superseded by .*a_old.json: the same episode records"):
         csv_path, md, board = write_leaderboard([runs], tmp_path / "lb")
     v1 = board[board["dataset_version"] == embedded.version]
     assert list(v1["agent"]) == ["oracle", "alpha", "beta"] and list(v1["rank"]) == [1, 2, 3]
-    assert set(board["status"]) == {"ranked"}
+    assert set(v1["status"]) == {"ranked"}
     assert float(v1[v1["agent"] == "alpha"][f"{SPLIT} SR"].iloc[0]) == 30.0
-    assert int(board[board["agent"] == "gamma"]["rank"].iloc[0]) == 1  # ranked only within its own dataset
-    assert float(board[board["agent"] == "gamma"][f"{SPLIT} SR"].iloc[0]) == 75.0
+    gamma = board[board["agent"] == "gamma"].iloc[0]  # its dataset is not here: nothing it claims can be checked
+    assert gamma["status"] == "unverified" and pd.isna(gamma["rank"]) and gamma[f"{SPLIT} SR"] == 75.0
     oracle = v1[v1["agent"] == "oracle"].iloc[0]
     assert oracle[f"{SPLIT} SoftSPL-paper"] == pytest.approx(oracle[f"{SPLIT} SPL"])
     assert oracle[f"{SPLIT} SoftSPL-paper"] > oracle[f"{SPLIT} SoftSPL"]
     text = md.read_text()
-    assert "oracle 1 †" in text and text.count("### task v1") == 2 and "Listed apart" not in text
+    assert "oracle 1 †" in text and text.count("### task v1") == 2 and "is not here to check it against" in text
     assert "SR / SPL / SoftSPL / SoftSPL-paper / DTG" in text
     assert "SoftSPL-paper (SoftSPL as the paper scores it): as SoftSPL but a successful episode's progress" in text
     header = csv_path.read_text().splitlines()[0]
@@ -430,7 +439,7 @@ def test_leaderboard_skips_tampered_and_broken_files_naming_why(tmp_path, embedd
 def test_partial_and_modified_runs_are_listed_apart(tmp_path, embedded, split_episodes):
     runs, data = tmp_path / "runs", embedded_block(embedded)
     write(runs, "alpha.json", split_run(split_episodes, 40, dataset=data))
-    three = [play(i, e.episode_id, e.scene_id) for i, e in enumerate(split_episodes[:3])]
+    three = [played(i, e) for i, e in enumerate(split_episodes[:3])]
     # newer and perfect, but three episodes: listed apart, never replacing alpha's complete run
     write(runs, "alpha_3.json", results_file(three, data, end="2026-06-01"))
     write(runs, "sprinter.json", results_file(three, data, name="sprinter"))
@@ -452,8 +461,9 @@ def test_partial_and_modified_runs_are_listed_apart(tmp_path, embedded, split_ep
     ranked = board[board["status"] == "ranked"]
     assert list(ranked["agent"]) == ["alpha"] and int(ranked[f"{SPLIT} episodes"].iloc[0]) == 400
     status = dict(zip(board["agent"] + "/" + board["status"], board["rank"]))
-    assert set(status) == {"alpha/ranked", "alpha/partial", "sprinter/partial", "dropper/partial", "padder/partial",
-                           "tinker/modified data", "wanderer/partial", "drifter/partial"}  # fmt: skip
+    # an index beyond the split is a false claim (padder: refused); datasets not here cannot be checked
+    assert set(status) == {"alpha/ranked", "alpha/partial", "sprinter/partial", "dropper/partial",
+                           "tinker/modified data", "wanderer/unverified", "drifter/unverified"}  # fmt: skip
     assert status.pop("alpha/ranked") == 1 and all(pd.isna(rank) for rank in status.values())
     text = md.read_text()
     ranked_part, apart = text.split(f"{embedded.version} (dataset hash")[1].split("Listed apart, not ranked:")
@@ -465,7 +475,7 @@ def test_a_fake_builtin_is_refused(tmp_path, embedded, split_episodes):
     runs, data = tmp_path / "runs", embedded_block(embedded)
     write(runs, "oracle.json", split_run(split_episodes, 400, dataset=data, name="oracle", privileged=True,
                                          distribution="skena-bench", end="2026-01-01"))  # fmt: skip
-    three = [play(i, e.episode_id, e.scene_id) for i, e in enumerate(split_episodes[:3])]
+    three = [played(i, e) for i, e in enumerate(split_episodes[:3])]
     fakes = {
         "loose.json": {"name": "oracle", "spec": "my_agent.py:Oracle"},
         "foreign.json": {"name": "oracle", "distribution": "evil-agents"},
@@ -525,7 +535,7 @@ def test_runs_table_recomputes_from_the_records(tmp_path, small):
     path = write(tmp_path, "small.json", small)
     row = runs_table([path]).iloc[0]
     truth = aggregate(small["episodes"])
-    assert row["SR"] == truth["success"]["mean"] == 25.0 and row["errors"] == 1 and row["status"] == "ranked"
+    assert row["SR"] == truth["success"]["mean"] == 25.0 and row["errors"] == 1 and row["status"] == "unverified"
     assert row["SoftSPL-paper"] == truth["soft_spl_paper"]["mean"] and row["DTG ci95"] == truth["dtg"]["ci95"]
 
 

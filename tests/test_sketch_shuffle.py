@@ -197,7 +197,14 @@ def test_resume_never_mixes_shuffled_and_normal_episodes(tmp_path):
 
 
 def shuffled(run: dict) -> dict:
-    return run | {"run": {**run["run"], "sketch_shuffle": True}}
+    """``run`` as its sketch-shuffle control: each record shown the sketch the control shows it (``sketch_sha256``,
+    which the leaderboard checks), the run marked a control."""
+    dataset = Dataset()
+    episodes = dataset.split(SPLIT).episodes
+    shown = sketch_derangement([e.scene_id for e in episodes])
+    sketch = [dataset.manifest.files[episodes[j].info["sketch_file"]] for j in shown]
+    records = [r | {"sketch_sha256": sketch[r["index"]]} for r in run["episodes"]]
+    return run | {"run": {**run["run"], "sketch_shuffle": True}, "episodes": records}
 
 
 def test_the_leaderboard_lists_controls_apart_and_never_ranks_them(tmp_path):

@@ -3,15 +3,15 @@ elsewhere, so it opens from disk and can be mailed or published as it is.
 
 Per task and dataset version: the ranked table (click a column head to sort; privileged rows marked †, controls
 and partial runs in their own tables), per val split a bar chart of SR and SPL with their 95 % intervals, and per
-agent SR against the episode's geodesic distance (the episode records binned by distance). Every name is escaped
-(``html.escape``); the charts are inline SVG drawn here.
+agent SR against the episode's geodesic distance (the episode records binned by distance); under them the files
+refused or superseded, with why. Every name is escaped (``html.escape``); the charts are inline SVG drawn here.
+Nothing is read from disk here: the records come from the runs table, as the leaderboard checked them.
 """
 
 from __future__ import annotations
 
 import html
-import json
-from pathlib import Path
+from collections.abc import Iterable
 
 import numpy as np
 import pandas as pd
@@ -115,12 +115,13 @@ def bar_chart(split: str, runs: pd.DataFrame, labels: dict[str, str]) -> str:
     return "".join(parts)
 
 
-def success_by_distance(files: list[str]) -> tuple[np.ndarray, np.ndarray]:
-    """(SR % per distance bin, episodes per bin) over the episode records of ``files`` (errors count as failures)."""
+def success_by_distance(results: list[dict]) -> tuple[np.ndarray, np.ndarray]:
+    """(SR % per distance bin, episodes per bin) over the episode records of the results files ``results`` (errors
+    count as failures)."""
     successes = np.zeros(len(DISTANCE_BINS) - 1)
     counts = np.zeros(len(DISTANCE_BINS) - 1)
-    for file in files:
-        for record in json.loads(Path(file).read_text())["episodes"]:
+    for r in results:
+        for record in r["episodes"]:
             k = int(np.searchsorted(DISTANCE_BINS, record["geodesic_distance"], side="right")) - 1
             k = min(max(k, 0), len(counts) - 1)
             counts[k] += 1
@@ -175,11 +176,13 @@ def to_html(
     agent_keys: list[str],
     ranked: str,
     control: str,
+    notes: Iterable[tuple[str, list[tuple[str, str]]]] = (),
 ) -> str:
-    """The whole page for a leaderboard ``board`` (``leaderboard.leaderboard()``) and its ``runs``
-    (``runs_table()``): ``group_keys`` are the columns that make one table (task and dataset), ``agent_keys`` an
-    agent's identity (its last one the privileged flag), ``ranked`` and ``control`` the status of ranked rows and of
-    sketch-shuffle controls (the leaderboard module's ``GROUP``, ``AGENT``, ``RANKED`` and ``CONTROL``)."""
+    """The whole page for a leaderboard ``board`` (``leaderboard.leaderboard()``) and its used ``runs``
+    (``runs_table()``, with their ``results``): ``group_keys`` are the columns that make one table (task and
+    dataset), ``agent_keys`` an agent's identity (its last one the privileged flag), ``ranked`` and ``control`` the
+    status of ranked rows and of sketch-shuffle controls (the leaderboard module's ``GROUP``, ``AGENT``, ``RANKED``
+    and ``CONTROL``), ``notes`` the files not on the board (``leaderboard.file_notes``: heading, [(file, why)])."""
     GROUP, AGENT, RANKED, CONTROL = group_keys, agent_keys, ranked, control  # noqa: N806 - as the module names them
 
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>skena-bench leaderboard</title>",
@@ -209,8 +212,11 @@ def to_html(
         out += ['<div class="charts">', *charts, "</div>"]
         series = []
         for key, rows in mine[mine["status"].isin([RANKED, CONTROL]) & mine["split"].isin(VAL_SPLITS)].groupby("key"):
-            rates, counts = success_by_distance(list(rows["file"]))
+            rates, counts = success_by_distance(list(rows["results"]))
             series.append((label_of.get(key, str(key)), rates, counts))
         out.append(distance_chart(series))
+    for heading, files in notes:
+        items = "".join(f"<li>{_esc(file)}: {_esc(why)}</li>" for file, why in files)
+        out += [f"<h3>{_esc(heading)}</h3>", f'<ul class="note">{items}</ul>']
     out += [f'<p class="note">{_esc(footnote)}</p>', f"<script>{SORT_SCRIPT}</script>", "</body></html>"]
     return "\n".join(out) + "\n"

@@ -4,14 +4,20 @@
 refused (upgrade to read it); older ones are migrated step by step to the current
 version before they are validated. Validation never takes a file's word: after the
 JSON Schema it replays the metric formulas on every episode record and recomputes the
-aggregates from the records, refusing any claim the records do not give.
+aggregates from the records, refusing any claim the records do not give. A file is read
+defensively (``load_results``): only a regular file of at most ``MAX_RESULTS_BYTES``, never
+blocking on a FIFO, and a number outside the float range is a SchemaError like any other.
 """
 
 from __future__ import annotations
 
 import copy
+import errno
 import json
 import math
+import os
+import stat
+import sys
 from collections.abc import Callable, Mapping
 from functools import cache
 from pathlib import Path
@@ -23,7 +29,7 @@ from skena_bench import metrics
 from skena_bench.config import TaskConfig
 from skena_bench.errors import UserError
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 SCHEMA_FILE = Path(__file__).with_name("results.schema.json")
 LEGACY_ROLLOUT_KIND = "skena-bench rollout"
 """``kind`` of the pre-release rollout files (no ``schema_version``; migrated as version 0)."""
@@ -31,6 +37,12 @@ METRIC_TOLERANCE = 1e-6
 """Absolute tolerance between a recorded metric and the formula, or a claimed aggregate and the records."""
 AGGREGATE_REL_TOLERANCE = 1e-9
 """Relative tolerance between a claimed aggregate and the one the records give."""
+MAX_RESULTS_BYTES = 64 * 2**20
+"""Largest results file read. An honest one is far smaller: 400 episodes take about 200 kB, so even a train split
+of 10 000 episodes, each with a clipped traceback, stays under 30 MB; parsing 64 MB takes about a second and well
+under a gigabyte, so no file (``/dev/zero`` behind a symlink, a runaway writer) can exhaust the reader's memory."""
+FLOAT_MAX = sys.float_info.max
+"""JSON integers are unbounded in Python; one beyond this has no float value and would overflow the metrics."""
 
 
 class Stat(TypedDict):
@@ -56,6 +68,7 @@ class EpisodeRecord(TypedDict):
     success_at: dict[str, float]  # success at each threshold, keyed by metres ("0.5", "1", "2", "3")
     wall_time: float  # seconds the episode took
     error: str | None  # why the episode ended early: the agent's exception, "Timeout: ..." or "WorkerDied: ..."
+    sketch_sha256: str | None  # sha256 of the sketch PNG the agent was shown; None in migrated files (unverifiable)
 
 
 class Aggregates(TypedDict):
@@ -111,6 +124,7 @@ class _RunOptional(TypedDict, total=False):
     backend: str  # where the episodes were played (local, ...)
     sketch_shuffle: bool  # the sketch-shuffle control: each episode shown another episode's sketch; absent: false
     user_sketches: dict[str, Any]  # only episodes with a user sketch, shown it: {"store", "episodes", "sha256"}
+    sketch_hashes: str  # where the records' sketch_sha256 came from when not from the runner (a trusted migration)
 
 
 class RunBlock(_RunOptional):
@@ -187,7 +201,21 @@ def _migrate_1_to_2(data: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
-MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {0: _migrate_0_to_1, 1: _migrate_1_to_2}
+def _migrate_2_to_3(data: dict[str, Any]) -> dict[str, Any]:
+    """Version 2 to 3: ``sketch_sha256`` in every record, None: which sketch a version-2 run showed is unknown, so
+    the leaderboard cannot check it and never ranks such a file (see ``leaderboard.add_sketch_hashes``)."""
+    out = copy.deepcopy(data)
+    out["schema_version"] = 3
+    for record in out["episodes"]:
+        record["sketch_sha256"] = None
+    return out
+
+
+MIGRATIONS: dict[int, Callable[[dict[str, Any]], dict[str, Any]]] = {
+    0: _migrate_0_to_1,
+    1: _migrate_1_to_2,
+    2: _migrate_2_to_3,
+}
 """``MIGRATIONS[v]`` turns a version-v file into a version-(v+1) file."""
 
 
@@ -245,10 +273,12 @@ def upgrade(data: Any) -> dict[str, Any]:
     return data
 
 
-def _non_finite(value: Any, where: str = "") -> str | None:
-    """Where the first NaN or infinity sits (JSON Schema cannot say 'finite')."""
+def _non_finite(value: Any, where: str = "") -> tuple[str, str] | None:
+    """(where, what) of the first NaN, infinity or integer beyond the float range (JSON Schema cannot say 'finite')."""
     if isinstance(value, float) and not math.isfinite(value):
-        return where or "(top level)"
+        return where or "(top level)", "NaN or infinity is not a valid metric"
+    if isinstance(value, int) and not isinstance(value, bool) and not -FLOAT_MAX <= value <= FLOAT_MAX:
+        return where or "(top level)", f"an integer beyond the float range (±{FLOAT_MAX:.1e}) is not a number"
     items = value.items() if isinstance(value, dict) else enumerate(value) if isinstance(value, list) else ()
     for key, item in items:
         found = _non_finite(item, f"{where}[{key}]" if isinstance(key, int) else f"{where}.{key}")
@@ -352,18 +382,18 @@ def recompute_aggregates(records: list[EpisodeRecord]) -> Aggregates:
 def validate(data: Any) -> ResultsFile:
     """The file's content, migrated and checked; SchemaError naming the key or episode that is wrong.
 
-    Checks, in order: the JSON Schema; no NaN or infinity; every episode record against the metric
-    formulas (with the task's success distance and thresholds) and unique episode ids and indices;
-    the claimed aggregates against those the records give.
+    Checks, in order: no NaN, infinity or integer beyond the float range (before a migration computes with
+    them); the JSON Schema; every episode record against the metric formulas (with the task's success distance
+    and thresholds) and unique episode ids and indices; the claimed aggregates against those the records give.
     """
+    found = _non_finite(data)
+    if found:
+        raise SchemaError(f"invalid value at {_clip(found[0], 80)}: {found[1]}")
     data = upgrade(data)
     errors = sorted(jsonschema.Draft202012Validator(json_schema()).iter_errors(data), key=lambda e: list(e.path))
     if errors:
         more = f" (and {len(errors) - 1} more)" if len(errors) > 1 else ""
         raise SchemaError(_describe(errors[0]) + more)
-    where = _non_finite(data)
-    if where:
-        raise SchemaError(f"invalid value at {_clip(where, 80)}: NaN or infinity is not a valid metric")
     _check_records(data)
     problem = _claim_problem(data["aggregates"], recompute_aggregates(data["episodes"]), "aggregates")
     if problem:
@@ -371,13 +401,52 @@ def validate(data: Any) -> ResultsFile:
     return data  # type: ignore[return-value]
 
 
+FILE_KINDS = ((stat.S_ISFIFO, "a FIFO"), (stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+              (stat.S_ISSOCK, "a socket"))  # fmt: skip
+"""What a path may be instead of a regular file, as ``read_results_bytes`` names it."""
+
+
+def read_results_bytes(path: str | Path) -> bytes:
+    """The bytes of a results file; SchemaError (one line, naming the file) unless it is a regular file (or a
+    symlink to one) of at most ``MAX_RESULTS_BYTES``.
+
+    Opened with O_NONBLOCK, so a FIFO cannot hang the reader, and checked with ``fstat`` on the opened
+    descriptor, so a file swapped for a device between a check and the open is caught too; at most one byte
+    more than the limit is ever read, whatever the file claims its size is.
+    """
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise SchemaError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    try:
+        mode = os.fstat(fd).st_mode
+        if stat.S_ISDIR(mode):
+            raise SchemaError(f"{path}: cannot read it ({os.strerror(errno.EISDIR)})")
+        if not stat.S_ISREG(mode):
+            kind = next((name for test, name in FILE_KINDS if test(mode)), "not a plain file")
+            raise SchemaError(f"{path}: cannot read it (not a regular file but {kind}); a results file is a file")
+        chunks, size = [], 0
+        while size <= MAX_RESULTS_BYTES:
+            chunk = os.read(fd, min(MAX_RESULTS_BYTES + 1 - size, 1 << 20))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            size += len(chunk)
+    except OSError as exc:
+        raise SchemaError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+    finally:
+        os.close(fd)
+    if size > MAX_RESULTS_BYTES:
+        raise SchemaError(f"{path}: larger than {MAX_RESULTS_BYTES >> 20} MB, far beyond any results file")
+    return b"".join(chunks)
+
+
 def load_results(path: str | Path) -> ResultsFile:
     """Read, migrate and validate a results file; SchemaError (one line, naming the file) for anything else."""
     path = Path(path)
+    raw = read_results_bytes(path)
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise SchemaError(f"{path}: cannot read it ({exc.strerror or exc})") from None
+        data = json.loads(raw.decode("utf-8"))
     except (ValueError, RecursionError) as exc:  # bad JSON, not UTF-8, absurdly long integers or nesting
         raise SchemaError(f"{path} is not valid JSON: {_clip(str(exc) or type(exc).__name__)}") from None
     try:
