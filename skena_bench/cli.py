@@ -138,10 +138,10 @@ def _dataset_build(args: argparse.Namespace) -> int:
     if args.scene_dir:
         from skena_bench.dataset.build import imported_scene_files
 
-        if args.scenes:
+        if args.scenes is not None:
             raise InvalidArgument("--scenes counts procedural scenes; with --scene-dir every imported scene is used")
         config = DatasetConfig.imported(len(imported_scene_files(args.scene_dir)), **extra)
-    elif args.scenes:
+    elif args.scenes is not None:
         config = DatasetConfig.with_scene_count(args.scenes, **extra)
     else:
         config = DatasetConfig(**extra)
@@ -241,8 +241,12 @@ def _validate(args: argparse.Namespace) -> int:
 def _leaderboard(args: argparse.Namespace) -> int:
     from skena_bench.eval.leaderboard import write_leaderboard
 
+    if args.reproduce < 0:
+        raise InvalidArgument(f"--reproduce {args.reproduce}: give a number of episodes, 0 or more (0: no replay)")
+
     try:
-        csv, md, board = write_leaderboard(args.paths, args.out, html_page=args.html)
+        csv, md, board = write_leaderboard(args.paths, args.out, html_page=args.html, data_dirs=args.data or (),
+                                           reproduce=args.reproduce)  # fmt: skip
     except OSError as exc:  # a missing input or an unwritable --out
         raise UserError(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
     print(md.read_text())
@@ -312,9 +316,11 @@ def _draw(args: argparse.Namespace) -> int:
         import uvicorn  # noqa: F401
 
         from skena_bench.web.draw import prepare, run_draw
+        from skena_bench.web.play import check_port
     except ImportError as exc:
         raise UserError(f"skena-bench draw needs the web extra ({exc.name} is missing): pip install "
                         "skena-bench[web]") from None  # fmt: skip
+    check_port(args.port)  # before prepare(), which may render a whole walk-through
     task = prepare(args.split, args.episode, args.store, from_views=args.from_views, data=args.data,
                    renderer=args.renderer, resolution=args.resolution, overwrite=args.overwrite)  # fmt: skip
     run_draw(task, host=args.host, port=args.port, open_browser=not args.no_browser)
@@ -383,6 +389,13 @@ def build_parser() -> argparse.ArgumentParser:
     lb.add_argument("--out", default="leaderboard", help="directory for leaderboard.csv and leaderboard.md")
     lb.add_argument("--html", action="store_true", help="also write leaderboard.html: a self-contained page with "
                     "sortable tables, SR/SPL bars with 95 %% intervals and SR against geodesic distance")  # fmt: skip
+    lb.add_argument(
+        "--data",
+        action="append",
+        metavar="DIR",
+        help="a dataset directory whose results to check "
+        "against it as against the embedded one (repeatable); a file on a dataset not here is unverified",
+    )
     lb.add_argument("--reproduce", type=int, default=0, metavar="K",
                     help="replay the first K episodes of every ranked row (a new process per agent) and mark a row "
                     "unverified when its records differ (default 0: no replay)")  # fmt: skip

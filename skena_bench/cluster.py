@@ -9,13 +9,16 @@ connects (to the Ray this process already has, a cluster, or a Ray started for t
 from __future__ import annotations
 
 import logging
+import os
+import re
+import socket
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from types import ModuleType
 from typing import Any
 
-from skena_bench.errors import ClusterUnreachable, MissingExtra, UserError
+from skena_bench.errors import ClusterUnreachable, InvalidArgument, MissingExtra, UserError
 
 INSTALL = "pip install skena-bench[ray]"
 """The install command of the extra (quote the brackets in zsh: ``pip install 'skena-bench[ray]'``)."""
@@ -36,24 +39,52 @@ def require_ray(needed_by: str) -> ModuleType:
     return ray
 
 
-ADDRESS_FORMS = "auto, HOST:PORT or ray://HOST:PORT"
+RAY_CONNECT_TIMEOUT = 10.0
+"""Seconds to wait for the head at ``--address HOST:PORT`` to take a TCP connection before calling it unreachable
+(Ray itself retries an absent head for many minutes)."""
+RAY_CONNECT_TRIES = "RAY_gcs_server_port_wait_time_s"
+"""Ray's own budget for joining a cluster: attempts (each up to about 40 s) before it gives up on the head."""
+_RAY_ADDRESS = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>[0-9]{1,5})")
 
 
-def check_address(address: str | None) -> str | None:
-    """``address`` when it can name a Ray cluster (``auto``, ``HOST:PORT``, ``ray://HOST:PORT``; None: a Ray local
-    to the run), else ClusterUnreachable saying the forms, before any connection is tried (Ray can wait long on
-    an address it cannot parse or reach)."""
+def check_address(address: str | None) -> tuple[str, int] | None:
+    """``(host, port)`` of a ``HOST:PORT`` Ray address, None for ``auto`` or no address (a Ray local to the run);
+    InvalidArgument for anything else, before any connection is tried."""
     if address is None or address == "auto":
-        return address
-    rest = address.removeprefix("ray://")
-    host, colon, port = rest.rpartition(":")
-    valid_host = bool(host) and all(c.isalnum() or c in ".-_[]:" for c in host)
-    if not colon or not valid_host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        return None
+    match = _RAY_ADDRESS.fullmatch(address)
+    if match is None or not 0 < int(match["port"]) < 65536:
+        raise InvalidArgument(f"--address {address!r} is not a Ray cluster's address: give auto (the cluster `ray "
+                              "start` started on this machine) or HOST:PORT of its head, e.g. 10.0.0.5:6379, or "
+                              "leave --address out to start a Ray local to this run")  # fmt: skip
+    return match["host"].strip("[]"), int(match["port"])
+
+
+def check_reachable(address: str, host: str, port: int, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
+    """ClusterUnreachable unless something at ``host:port`` takes a TCP connection within ``timeout`` seconds."""
+    try:
+        socket.create_connection((host, port), timeout=timeout).close()
+    except OSError as exc:
+        why = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
         raise ClusterUnreachable(
-            f"--address {address!r} is not a Ray cluster address; give {ADDRESS_FORMS} of the cluster's head "
-            "(e.g. --address 10.0.0.5:6379), or leave --address out to start a Ray local to this run"
-        )
-    return address
+            f"cannot connect to the Ray cluster at --address {address}: {why} (waited up to {timeout:.0f} s). Start "
+            "one with `ray start --head` (then --address auto on that machine, or HOST:PORT of the head elsewhere), "
+            "or leave --address out to start a Ray local to this run"
+        ) from None
+
+
+@contextmanager
+def _connect_budget(address: str | None) -> Iterator[None]:
+    """While joining the cluster at ``address``: one connection attempt (about 40 s) instead of Ray's 20, unless
+    the environment sets ``RAY_gcs_server_port_wait_time_s`` itself (Ray reads it as it joins a head)."""
+    if address is None or RAY_CONNECT_TRIES in os.environ:
+        yield
+        return
+    os.environ[RAY_CONNECT_TRIES] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(RAY_CONNECT_TRIES, None)
 
 
 @contextmanager
@@ -65,7 +96,9 @@ def ray_session(address: str | None, num_cpus: int, needed_by: str) -> Iterator[
     ``HOST:PORT``: that cluster's head) is joined, or with no address a Ray local to this run with
     ``num_cpus`` CPUs is started; either is shut down when the block ends.
     """
-    check_address(address)
+    head = check_address(address)
+    if head is not None:
+        check_reachable(address, *head)
     ray = require_ray(needed_by)
     if ray.is_initialized():
         yield ray
@@ -73,7 +106,8 @@ def ray_session(address: str | None, num_cpus: int, needed_by: str) -> Iterator[
     quiet = {"include_dashboard": False, "logging_level": logging.WARNING}
     try:
         if address:
-            ray.init(address=address, **quiet)
+            with _connect_budget(address):
+                ray.init(address=address, **quiet)
         else:
             ray.init(address="local", num_cpus=num_cpus, **quiet)
     except ConnectionError as exc:

@@ -306,7 +306,7 @@ def test_a_cut_split_file_is_one_line_even_with_allow_modified_data(tmp_path, ca
     ("extra", "message"),
     [
         (["--record", "FILE"], "is a file; --record takes a directory"),
-        (["--backend", "ray", "--address", "not an address"], "is not a Ray cluster address"),
+        (["--backend", "ray", "--address", "not an address"], "is not a Ray cluster's address"),
         (["--renderer", "fast", "--rgb", "1"], "draws depth only"),
     ],
 )

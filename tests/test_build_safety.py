@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from skena_bench import cluster
 from skena_bench.cli import main
 from skena_bench.dataset import build
 from skena_bench.dataset.build import OutputInUse, build_dataset
@@ -185,14 +186,14 @@ def test_joining_a_ray_cluster_gets_one_attempt_not_twenty(tmp_path, monkeypatch
     budgets = []
 
     def init(address, **kwargs):
-        budgets.append(build.os.environ.get(build.RAY_CONNECT_TRIES))
+        budgets.append(cluster.os.environ.get(cluster.RAY_CONNECT_TRIES))
         raise ConnectionError("Could not find any running Ray instance")
 
-    monkeypatch.delenv(build.RAY_CONNECT_TRIES, raising=False)
+    monkeypatch.delenv(cluster.RAY_CONNECT_TRIES, raising=False)
     monkeypatch.setitem(sys.modules, "ray", types.SimpleNamespace(is_initialized=lambda: False, init=init))
     with pytest.raises(ClusterUnreachable, match="--address auto: Could not find"):
         build_dataset(tmp_path / "d", TINY, backend="ray", address="auto", progress=False)
-    assert budgets == ["1"] and build.RAY_CONNECT_TRIES not in build.os.environ
+    assert budgets == ["1"] and cluster.RAY_CONNECT_TRIES not in cluster.os.environ
     assert not list(tmp_path.iterdir())
 
 

@@ -115,12 +115,13 @@ def test_a_dead_worker_a_timeout_and_an_agent_error_are_recorded_as_locally(ray,
 
 
 def test_a_killed_ray_worker_loses_no_finished_episode_and_the_run_completes(ray, tmp_path):
-    # The agent plays in a process of the Ray task's worker; on episode 3 it kills that Ray worker, once.
+    # The agent plays in its own process, a child of the env's worker process, itself a child of the Ray worker
+    # running the task; on episode 3 the agent kills that Ray worker, once.
     log, marker = tmp_path / "resets.log", tmp_path / "killed-once"
     kill_once = (
         f"if not os.path.exists({str(marker)!r}): open({str(marker)!r}, 'w').close(); "
         "time.sleep(1.0); "  # time for the records of episodes 0-2 to reach the driver
-        "os.kill(os.getppid(), signal.SIGKILL); "  # the Ray worker running the task
+        "os.kill(int(open(f'/proc/{os.getppid()}/stat').read().rsplit(')', 1)[1].split()[1]), signal.SIGKILL); "
         "time.sleep(60)"
     )  # until the kernel ends this process with its parent
     agent = scripted_agent(tmp_path, {3: kill_once}, log=log)

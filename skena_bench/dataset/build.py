@@ -12,10 +12,8 @@ import functools
 import json
 import multiprocessing as mp
 import os
-import re
 import shutil
 import signal
-import socket
 from collections import Counter
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
@@ -26,7 +24,7 @@ from typing import Any
 import cv2
 from tqdm import tqdm
 
-from skena_bench.cluster import ordered_map, ray_session
+from skena_bench.cluster import check_address, ordered_map, ray_session
 from skena_bench.config import TASK_VERSION
 from skena_bench.core import Episode, SketchStyle, sha256_file
 from skena_bench.dataset.generate import DatasetConfig, episode_draws, generate_episode
@@ -39,7 +37,7 @@ from skena_bench.dataset.manifest import (
     SplitEntry,
     dataset_hash,
 )
-from skena_bench.errors import ClusterUnreachable, InvalidArgument, RunInterrupted, UserError
+from skena_bench.errors import InvalidArgument, RunInterrupted, UserError
 from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, Sketch, SketchQualityError, draw_sketch, stages
@@ -175,11 +173,6 @@ class OutputInUse(UserError, FileExistsError):
 
 PARTIAL = ".partial"
 """A build writes into ``<out>.partial`` (made by that build, removed if it fails) and renames it into place."""
-RAY_CONNECT_TIMEOUT = 10.0
-"""Seconds a build waits for the head at ``--address HOST:PORT`` to take a connection before calling it unreachable."""
-RAY_CONNECT_TRIES = "RAY_gcs_server_port_wait_time_s"
-"""Ray's own budget for joining a cluster: attempts (each up to about 40 s) before it gives up on the head."""
-_RAY_ADDRESS = re.compile(r"(?P<host>\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9._-]+):(?P<port>[0-9]{1,5})")
 
 
 def build_dataset(
@@ -220,7 +213,7 @@ def build_dataset(
         raise InvalidArgument(f"--workers {workers}: give 1 or more (or leave it out)")
     if materialise_train < 0:
         raise InvalidArgument(f"--train-episodes {materialise_train}: give 0 or more")
-    head = ray_head(address) if backend == "ray" and address is not None else None
+    check_address(address)  # its form; ray_session tries the head
     cfg = config or DatasetConfig()
     if scene_dir is not None:
         count = len(imported_scene_files(scene_dir))
@@ -230,15 +223,12 @@ def build_dataset(
     target, old_files = _check_out(Path(out), overwrite)
     tmp = target.with_name(target.name + PARTIAL)
     try:
-        if head is not None:
-            check_reachable(address, *head)
         if backend == "local":
             _build_in(tmp, cfg, materialise_train, workers or 1, progress, None, scene_dir)
         else:
             with ExitStack() as session:
-                with _connect_budget(address):
-                    ray = session.enter_context(ray_session(address, workers or os.cpu_count() or 1,
-                                                            "dataset build --backend ray"))  # fmt: skip
+                ray = session.enter_context(ray_session(address, workers or os.cpu_count() or 1,
+                                                        "dataset build --backend ray"))  # fmt: skip
                 in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
                 _build_in(tmp, cfg, materialise_train, in_flight, progress, ray, scene_dir)
     except KeyboardInterrupt:
@@ -246,46 +236,6 @@ def build_dataset(
                              f"is left ({out}{PARTIAL} removed); run the command again to build") from None  # fmt: skip
     _move_into_place(tmp, target, old_files, Path(out))
     return Path(out) / MANIFEST
-
-
-def ray_head(address: str) -> tuple[str, int] | None:
-    """``(host, port)`` of a ``HOST:PORT`` Ray address, None for ``auto``; InvalidArgument for anything else."""
-    if address == "auto":
-        return None
-    match = _RAY_ADDRESS.fullmatch(address)
-    if match is None or not 0 < int(match["port"]) < 65536:
-        raise InvalidArgument(f"--address {address!r} is not a Ray cluster's address: give auto (the cluster `ray "
-                              "start` started on this machine) or HOST:PORT of its head, e.g. 10.0.0.5:6379, or "
-                              "leave --address out to start a Ray local to this build")  # fmt: skip
-    return match["host"].strip("[]"), int(match["port"])
-
-
-def check_reachable(address: str, host: str, port: int, timeout: float = RAY_CONNECT_TIMEOUT) -> None:
-    """ClusterUnreachable unless something at ``host:port`` takes a TCP connection within ``timeout`` seconds:
-    Ray itself retries an absent head for many minutes before it gives up."""
-    try:
-        socket.create_connection((host, port), timeout=timeout).close()
-    except OSError as exc:
-        why = "no answer" if isinstance(exc, TimeoutError) else exc.strerror or str(exc)
-        raise ClusterUnreachable(
-            f"cannot connect to the Ray cluster at --address {address}: {why} (waited up to {timeout:.0f} s). Start "
-            "one with `ray start --head` (then --address auto on that machine, or HOST:PORT of the head elsewhere), "
-            "or leave --address out to start a Ray local to this build"
-        ) from None
-
-
-@contextmanager
-def _connect_budget(address: str | None) -> Iterator[None]:
-    """While joining the cluster at ``address``: one connection attempt (about 40 s) instead of Ray's 20, unless
-    the environment sets ``RAY_gcs_server_port_wait_time_s`` itself (Ray reads it as it joins a head)."""
-    if address is None or RAY_CONNECT_TRIES in os.environ:
-        yield
-        return
-    os.environ[RAY_CONNECT_TRIES] = "1"
-    try:
-        yield
-    finally:
-        os.environ.pop(RAY_CONNECT_TRIES, None)
 
 
 def _check_out(out: Path, overwrite: bool) -> tuple[Path, list[str] | None]:
