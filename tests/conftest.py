@@ -161,3 +161,14 @@ def write_agent(tmp_path, body: str, name: str = "agent.py"):
     path = tmp_path / name
     path.write_text(textwrap.dedent(body))
     return path
+
+
+def process_alive(pid: int) -> bool:
+    """Whether process ``pid`` is running (not gone, not a zombie), from /proc (Linux)."""
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state not in ("Z", "X")

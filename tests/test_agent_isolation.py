@@ -13,7 +13,7 @@ from skena_bench.agents import EpisodeStart, is_privileged
 from skena_bench.cli import build_parser, main
 from skena_bench.eval.config import EvalConfig
 from skena_bench.eval.runner import RunError, sidecar_path
-from tests.conftest import evaluate, write_agent
+from tests.conftest import evaluate, process_alive, write_agent
 
 SPLIT = "val_unseen_high"
 
@@ -149,14 +149,6 @@ def test_warm_up_is_timed_as_start_up_not_as_the_first_step(tmp_path):
     assert results["aggregates"]["errors"] == 0 and results["run"]["init_timeout"] == 120.0
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    return state not in ("Z", "X")
-
-
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_what_an_agent_forks_ends_with_the_run(tmp_path):
     pids = tmp_path / "pids"
@@ -174,9 +166,9 @@ def test_what_an_agent_forks_ends_with_the_run(tmp_path):
     forked = [int(p) for p in pids.read_text().split()]
     assert len(forked) == 3  # the warm-up's reset and two episodes'
     deadline = time.time() + 10
-    while time.time() < deadline and any(map(_alive, forked)):
+    while time.time() < deadline and any(map(process_alive, forked)):
         time.sleep(0.05)
-    assert not any(map(_alive, forked))
+    assert not any(map(process_alive, forked))
 
 
 def test_an_agent_that_rewrites_the_sidecar_stops_the_run_and_loses_nothing(tmp_path):

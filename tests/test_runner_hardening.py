@@ -16,7 +16,7 @@ import pytest
 from skena_bench.cli import main
 from skena_bench.dataset.store import EMBEDDED_ROOT
 from skena_bench.eval.runner import EvalConfig, RunError, lock_path, read_sidecar, run_eval, sidecar_path
-from tests.conftest import evaluate, write_agent
+from tests.conftest import evaluate, process_alive, write_agent
 
 FAST = {"resolution": 32}
 SPLIT = "val_unseen_high"
@@ -170,14 +170,6 @@ def _children(pid: int) -> list[int]:
     return found
 
 
-def _alive(pid: int) -> bool:
-    try:
-        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
-        return False
-    return state not in ("Z", "X")
-
-
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc to find the worker processes")
 def test_killing_the_runner_stops_its_workers_and_keeps_what_they_finished(tmp_path):
     out = tmp_path / "orphans.json"
@@ -189,9 +181,9 @@ def test_killing_the_runner_stops_its_workers_and_keeps_what_they_finished(tmp_p
     os.kill(proc.pid, signal.SIGKILL)  # the runner only, not its process group
     proc.wait()
     deadline = time.time() + 10
-    while time.time() < deadline and any(_alive(w) for w in workers):
+    while time.time() < deadline and any(process_alive(w) for w in workers):
         time.sleep(0.05)
-    assert not any(_alive(w) for w in workers)
+    assert not any(process_alive(w) for w in workers)
     _, finished = read_sidecar(sidecar_path(out))
     assert len(finished) >= 3
     resumed = evaluate(tmp_path, "orphans.json", agent=agent, episodes=40, resume=True)
