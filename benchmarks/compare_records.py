@@ -1,34 +1,93 @@
-"""Whether two directories of results files hold the same episode records (wall time aside).
+"""Do two trees of the code play the same episodes the same way? Records of agents before and after a change.
 
-Usage: python benchmarks/compare_records.py BEFORE_DIR AFTER_DIR
-Used to show that a refactor changed no episode: evaluate the same agents on the same episodes
-before and after (e.g. `skena-bench eval --agent random --split val_seen_low --episodes 50 --out
-before/random_val_seen_low.json`, for every agent and split), then compare. Exits 1 on any difference.
+    python benchmarks/compare_records.py run --out before.json [--agents random oracle skenavigator flodiff]
+        [--episodes 50] [--workers 2]
+    python benchmarks/compare_records.py diff before.json after.json
+
+``run`` evaluates each agent on the first N episodes of every val split with the runner (seed 0, each agent at
+its own sizes) and keeps the episode records; ``diff`` compares two such files record by record on every field
+but the wall time, and exits 1 on any difference, naming the first few. A refactor that claims to change no
+behaviour must give ``no differences``.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
+import tempfile
+import time
 from pathlib import Path
 
+IGNORED = ("wall_time",)
+"""Record fields that differ between two runs of the same code (the machine's speed)."""
 
-def records(path: Path) -> str:
-    """The file's episode records without wall_time, as canonical JSON."""
-    episodes = json.loads(path.read_text())["episodes"]
-    return json.dumps([{k: v for k, v in r.items() if k != "wall_time"} for r in episodes], sort_keys=True)
+
+def run(agents: list[str], episodes: int, workers: int, out: Path, renderer: str) -> None:
+    from skena_bench.dataset.splits import VAL_SPLITS
+    from skena_bench.eval.runner import EvalConfig, run_eval
+
+    found: dict[str, dict[str, list[dict]]] = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for agent in agents:
+            for split in VAL_SPLITS:
+                t0 = time.perf_counter()
+                config = EvalConfig(agent=agent, split=split, episodes=episodes, workers=workers, renderer=renderer,
+                                    out=str(Path(tmp) / f"{agent}_{split}.json"))  # fmt: skip
+                results, _ = run_eval(config, progress=False)
+                found.setdefault(agent, {})[split] = results["episodes"]
+                sr = results["aggregates"]["success"]["mean"]
+                print(f"{agent} on {split}: {episodes} episodes, SR {sr:.1f} %, {time.perf_counter() - t0:.0f} s",
+                      flush=True)  # fmt: skip
+    out.write_text(json.dumps({"episodes": episodes, "renderer": renderer, "records": found}, indent=0) + "\n")
+    print(f"wrote {out}")
+
+
+def differences(before: dict, after: dict) -> list[str]:
+    """Each place where the two files' records differ (fields in ``IGNORED`` aside)."""
+    found = []
+    a, b = before["records"], after["records"]
+    for agent in sorted(set(a) | set(b)):
+        if agent not in a or agent not in b:
+            found.append(f"{agent}: only in {'after' if agent in b else 'before'}")
+            continue
+        for split in sorted(set(a[agent]) | set(b[agent])):
+            ra, rb = a[agent].get(split, []), b[agent].get(split, [])
+            if len(ra) != len(rb):
+                found.append(f"{agent} {split}: {len(ra)} records before, {len(rb)} after")
+            for x, y in zip(ra, rb):
+                keys = sorted((set(x) | set(y)) - set(IGNORED))
+                changed = [k for k in keys if x.get(k) != y.get(k)]
+                if changed:
+                    k = changed[0]
+                    found.append(f"{agent} {split} {x.get('episode_id')}: {', '.join(changed)} differ "
+                                 f"({k}: {x.get(k)!r} before, {y.get(k)!r} after)")  # fmt: skip
+    return found
 
 
 def main() -> int:
-    before, after = map(Path, sys.argv[1:3])
-    differ = 0
-    for old in sorted(before.glob("*.json")):
-        new = after / old.name
-        same = new.is_file() and records(old) == records(new)
-        differ += not same
-        print(f"{old.name}: {'identical' if same else 'DIFFERENT' if new.is_file() else 'missing after'}")
-    print("all identical" if not differ else f"{differ} file(s) differ")
-    return 1 if differ else 0
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("run", help="play the agents and keep their records")
+    r.add_argument("--agents", nargs="+", default=["random", "oracle", "skenavigator", "flodiff"])
+    r.add_argument("--episodes", type=int, default=50, help="the first N episodes of every val split")
+    r.add_argument("--workers", type=int, default=2)
+    r.add_argument("--renderer", default="fast", help="depth renderer (fast: as the shipped learned results)")
+    r.add_argument("--out", required=True, type=Path)
+    d = sub.add_parser("diff", help="compare two files of records")
+    d.add_argument("before", type=Path)
+    d.add_argument("after", type=Path)
+    args = parser.parse_args()
+    if args.command == "run":
+        run(args.agents, args.episodes, args.workers, args.out, args.renderer)
+        return 0
+    found = differences(json.loads(args.before.read_text()), json.loads(args.after.read_text()))
+    for line in found[:20]:
+        print(line)
+    if len(found) > 20:
+        print(f"... and {len(found) - 20} more")
+    print("no differences" if not found else f"{len(found)} differences")
+    return 1 if found else 0
 
 
 if __name__ == "__main__":

@@ -35,7 +35,9 @@ TRACER = """
         name = "tracer"
 
         def reset(self, start):
-            e = start.episode
+            from skena_bench.dataset.store import Dataset  # the start holds only the id: the test looks it up
+
+            e = next(e for e in Dataset().split("val_unseen_high").episodes if e.episode_id == start.episode_id)
             self.j = int(e.episode_id.split("-")[-1])
             (sx, sy), (gx, gy), h = e.start_position, e.goal_position, e.start_heading
             c, s = math.cos(h), math.sin(h)  # the true goal in the start frame: only to make known errors
