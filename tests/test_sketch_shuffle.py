@@ -116,7 +116,10 @@ def test_an_eval_run_records_the_control_and_the_oracle_scores_the_same(tmp_path
     assert shuffled["run"]["sketch_shuffle"] is True
     normal = evaluate(tmp_path, "normal.json", agent="oracle", episodes=3)
     assert normal["run"]["sketch_shuffle"] is False
-    # the oracle reads the ground truth, not the sketch: the same episodes, the same metrics
+    # the oracle reads the ground truth, not the sketch: the same episodes, the same metrics; each record names the
+    # sketch it was shown, another episode's under the control
+    shown = [[r.pop("sketch_sha256") for r in run["episodes"]] for run in (shuffled, normal)]
+    assert all(a != b for a, b in zip(*shown))
     assert strip(shuffled["episodes"]) == strip(normal["episodes"])
     assert EvalConfig(agent="x.py:A", split=SPLIT, sketch_shuffle=True).results_path().name == (
         f"A_{SPLIT}_sketch-shuffle.json"
@@ -144,6 +147,7 @@ def test_an_agent_is_shown_the_partner_sketch_through_the_runner(tmp_path, episo
         evaluate(tmp_path, agent=f"{path}:Looker", episodes=2, sketch_shuffle=True)
     p = sketch_derangement([e.scene_id for e in episodes])
     seen = [json.loads(line) for line in log.read_text().splitlines()]
+    seen = [s for s in seen if s["id"] != "warm-up"]  # the warm-up's act on a blank observation
     assert [s["id"] for s in seen] == [episodes[0].episode_id, episodes[1].episode_id]
     for i, s in enumerate(seen):
         assert s["start"] == pytest.approx(episodes[p[i]].info["sketch_start"], abs=1e-6)
