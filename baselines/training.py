@@ -20,8 +20,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from skena_bench.cli import add_dataclass_options
 from skena_bench.errors import UserError
+from skena_bench.options import add_dataclass_options
 
 
 def rng_state(rng: np.random.Generator) -> dict[str, Any]:

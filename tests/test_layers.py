@@ -10,7 +10,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "skena_bench"
 
 LAYERS = [
-    {"__init__", "errors", "config", "core", "metrics", "plotting", "cluster"},
+    {"__init__", "errors", "config", "core", "metrics", "plotting", "cluster", "options"},
     {"scenes"},
     {"nav", "sim"},
     {"sketch"},
