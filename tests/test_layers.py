@@ -1,7 +1,9 @@
 """The import graph of skena_bench: one layer order, no circles, no reaching into another module's privates.
 
 Every ``import`` counts, also one inside a function (it is still a dependency), except those
-under ``if TYPE_CHECKING:``, which exist for annotations only.
+under ``if TYPE_CHECKING:``, which exist for annotations only. ``from skena_bench.web import play`` is an import of
+the module ``web.play``; ``from skena_bench.scenes import Scene`` one of the package ``scenes`` (its ``__init__``).
+The import of a module's parent packages, which Python makes first, is not counted: it is the same for every module.
 """
 
 import ast
@@ -42,9 +44,16 @@ def _type_checking_only(node: ast.If) -> bool:
     return isinstance(node.test, ast.Name) and node.test.id == "TYPE_CHECKING"
 
 
-def imports_of(path: Path) -> set[tuple[str, str]]:
-    """(skena_bench module imported, name imported from it or '') for every import in the file."""
-    tree = ast.parse(path.read_text())
+def _is_module(module: str) -> bool:
+    """Whether ``skena_bench.<module>`` is a file or a package of the source tree."""
+    path = PACKAGE.joinpath(*module.split("."))
+    return path.with_suffix(".py").is_file() or (path / "__init__.py").is_file()
+
+
+def imports_of(path: Path, source: str | None = None) -> set[tuple[str, str]]:
+    """(skena_bench module imported, name imported from it or '') for every import in the file (or in ``source``,
+    read as if it were that file)."""
+    tree = ast.parse(path.read_text() if source is None else source)
     skipped = {id(n) for node in ast.walk(tree) if isinstance(node, ast.If) and _type_checking_only(node)
                for child in node.body for n in ast.walk(child)}  # fmt: skip
     me = module_name(path)
@@ -65,8 +74,9 @@ def imports_of(path: Path) -> set[tuple[str, str]]:
                 target = node.module.removeprefix("skena_bench").lstrip(".")
             else:
                 continue
-            # "from skena_bench import metrics" names a module; "from .x import Y" names a thing in x
-            found |= {(a.name, "") if target == "" else (target, a.name) for a in node.names}
+            for alias in node.names:  # "from skena_bench.web import play" names a module; "from .x import Y" a thing
+                submodule = f"{target}.{alias.name}" if target else alias.name
+                found.add((submodule, "") if _is_module(submodule) else (target, alias.name))
     return found
 
 
@@ -84,37 +94,81 @@ def test_no_module_imports_a_layer_above_it():
     assert not upward, "\n".join(upward)
 
 
-def _find_cycle(edges: dict[str, set[str]]) -> list[str] | None:
-    state: dict[str, int] = {}
+def circles(edges: dict[str, set[str]]) -> list[list[str]]:
+    """One circle through each group of nodes that reach each other (a strongly connected component of two or
+    more), as a path that starts and ends at its smallest node: ``["a", "b", "a"]``; sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
     stack: list[str] = []
+    groups: list[set[str]] = []
 
-    def visit(node: str) -> list[str] | None:
-        state[node] = 1
+    def visit(node: str) -> None:  # Tarjan's algorithm; the graph is a few dozen files, recursion is fine
+        index[node] = low[node] = len(index)
         stack.append(node)
         for nxt in sorted(edges.get(node, ())):
-            if state.get(nxt) == 1:
-                return stack[stack.index(nxt) :] + [nxt]
-            if nxt not in state and (cycle := visit(nxt)):
-                return cycle
-        stack.pop()
-        state[node] = 2
-        return None
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            group = set()
+            while True:
+                member = stack.pop()
+                group.add(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                groups.append(group)
 
     for node in sorted(edges):
-        if node not in state and (cycle := visit(node)):
-            return cycle
-    return None
+        if node not in index:
+            visit(node)
+    return sorted(_path_around(edges, group) for group in groups)
 
 
-def test_no_import_circles_between_files_or_packages():
+def _path_around(edges: dict[str, set[str]], group: set[str]) -> list[str]:
+    """A shortest path from the smallest node of ``group`` back to it, inside the group."""
+    start = min(group)
+    came_from: dict[str, str] = {}
+    frontier = [start]
+    while frontier:
+        following = []
+        for node in frontier:
+            for nxt in sorted(edges.get(node, set()) & group):
+                if nxt == start:
+                    path = [node]
+                    while path[-1] != start:
+                        path.append(came_from[path[-1]])
+                    return [*reversed(path), start]
+                if nxt not in came_from:
+                    came_from[nxt] = node
+                    following.append(nxt)
+        frontier = following
+    raise AssertionError(f"{sorted(group)} is no circle")
+
+
+def file_edges() -> dict[str, set[str]]:
+    """skena_bench module -> the skena_bench modules it imports (itself left out)."""
     g = graph()
-    files = {src: {dst for dst, _ in targets if dst in g and dst != src} for src, targets in g.items()}
-    assert _find_cycle(files) is None, " -> ".join(_find_cycle(files) or [])
-    top = {name.partition(".")[0] for name in g}
+    return {src: {dst for dst, _ in targets if dst in g and dst != src} for src, targets in g.items()}
+
+
+def test_no_module_imports_one_that_imports_it_back():
+    """Between any two files, in one package or across packages, directly or through others."""
+    found = [" -> ".join(f"skena_bench.{m}" for m in circle) for circle in circles(file_edges())]
+    assert not found, "import circles:\n" + "\n".join(found)
+
+
+def test_no_package_imports_one_that_imports_it_back():
+    files = file_edges()
+    top = {name.partition(".")[0] for name in files}
     packages = {
-        p: {dst.partition(".")[0] for src in g if src.partition(".")[0] == p for dst in files[src]} - {p} for p in top
+        p: {dst.partition(".")[0] for src in files if src.partition(".")[0] == p for dst in files[src]} - {p}
+        for p in top
     }
-    assert _find_cycle(packages) is None, " -> ".join(_find_cycle(packages) or [])
+    found = [" -> ".join(circle) for circle in circles(packages)]
+    assert not found, "import circles between packages:\n" + "\n".join(found)
 
 
 def test_no_module_imports_another_modules_private_names():
@@ -133,9 +187,23 @@ def test_no_module_imports_another_modules_private_names():
 
 
 def test_the_checks_see_a_circle_and_an_upward_import():
-    assert _find_cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert circles({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == [["a", "b", "c", "a"]]
+    assert circles({"a": {"b", "c"}, "b": {"a"}, "c": {"d"}, "d": {"c", "e"}}) == [["a", "b", "a"], ["c", "d", "c"]]
+    assert circles({"a": {"b"}, "b": {"c"}, "c": set()}) == []
     assert layer_of("scenes.types") < layer_of("env") < layer_of("eval.runner")
     assert ("dataset.store", "Dataset") in imports_of(PACKAGE / "eval" / "runner.py")
+    source = """
+from typing import TYPE_CHECKING
+from skena_bench.web import play
+from . import draw
+from skena_bench.scenes import Scene
+if TYPE_CHECKING:
+    from skena_bench.env import SkeNaEnv
+def later():
+    from skena_bench.eval.runner import run_eval
+"""
+    assert imports_of(PACKAGE / "web" / "server.py", source) == {
+        ("web.play", ""), ("web.draw", ""), ("scenes", "Scene"), ("eval.runner", "run_eval")}  # fmt: skip
 
 
 OPTIONAL = {"ray": {"cluster"}}
