@@ -145,7 +145,7 @@ def test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings
 def test_a_page_on_a_port_in_use_is_refused_instead_of_waiting_forever(tmp_path):
     import socket
 
-    from skena_bench.web.play import start_server
+    from skena_bench.web.server import start_server
 
     with socket.socket() as taken:
         taken.bind(("127.0.0.1", 0))

@@ -84,6 +84,16 @@ def test_the_human_agent_outside_play_says_how_to_play(monkeypatch):
         HumanAgent()
 
 
+def test_the_human_agents_process_imports_no_web_framework():
+    """The agent's worker imports ``skena_bench.web.play`` for ``HumanAgent``; the page's server is not its to run."""
+    import subprocess
+    import sys
+
+    code = "import sys, skena_bench.web.play; print(sorted({'fastapi', 'pydantic', 'uvicorn'} & set(sys.modules)))"
+    found = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert found.strip() == "[]"
+
+
 def play_cli(out, port: int, *extra: str):
     import signal
     import subprocess

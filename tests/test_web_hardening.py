@@ -1,4 +1,8 @@
-"""What the page servers (play, draw) and the user-sketch import refuse, and how: one clear reason each.
+"""What the page servers (play, draw) serve and refuse, and the user-sketch import refuses, and how: one clear reason
+each.
+
+A page's server answers its own files (HTML, CSS, JavaScript, shipped in the package) on fixed routes and nothing
+else.
 
 A page answers only requests addressed to this machine (a DNS-rebinding page elsewhere cannot drive it), bounds a
 body before reading it, refuses NaN, 1e400, a NUL byte and actions that are not JSON integers 0..3 with a reason
@@ -13,9 +17,11 @@ import json
 import socket
 import struct
 import zlib
+from pathlib import Path
 
 import cv2
 import pytest
+import tomllib
 
 pytest.importorskip("fastapi")
 pytest.importorskip("httpx")
@@ -36,9 +42,9 @@ from skena_bench.web.draw import (  # noqa: E402
     prepare,
     run_draw,
 )
-from skena_bench.web.play import PageGuard, run_play, start_server  # noqa: E402
-from skena_bench.web.server import PlayState  # noqa: E402
-from skena_bench.web.server import make_app as make_play_app  # noqa: E402
+from skena_bench.web.play import PlayState, run_play  # noqa: E402
+from skena_bench.web.play import make_app as make_play_app  # noqa: E402
+from skena_bench.web.server import PageGuard, start_server  # noqa: E402
 from tests.conftest import free_port, user_drawing  # noqa: E402
 
 SPLIT = "val_unseen_low"
@@ -68,6 +74,34 @@ def guarded(app, host: str = "127.0.0.1", port: int = PORT) -> TestClient:
 def drawing(width: object = 4, point: object = 5) -> str:
     """The JSON text of a one-stroke drawing (NaN and 1e400 as the literal text JSON parsers take)."""
     return f'{{"strokes": [{{"tool": "pen", "width": {width}, "points": [[{point}, 5], [50, 50]]}}]}}'
+
+
+STATIC = Path(play.__file__).parent / "static"
+"""The pages' files: ``<page>.html``, ``.css`` and ``.js``."""
+
+
+def test_each_page_serves_its_html_css_and_js_from_the_package_and_no_other_file(draw_app, play_state):
+    for page, app in (("play", make_play_app(play_state)), ("draw", draw_app)):
+        client = TestClient(app)
+        html = client.get("/")
+        assert html.headers["content-type"] == "text/html; charset=utf-8"
+        assert html.text == (STATIC / f"{page}.html").read_text(encoding="utf-8")
+        assert f'href="/{page}.css"' in html.text and f'<script src="/{page}.js">' in html.text
+        for suffix, kind in ((".css", "text/css"), (".js", "text/javascript")):
+            answer = client.get(f"/{page}{suffix}", params={"content": "<script>alert(1)</script>"})  # read nowhere
+            assert answer.headers["content-type"] == f"{kind}; charset=utf-8"
+            assert answer.text == (STATIC / f"{page}{suffix}").read_text(encoding="utf-8")
+        other = "draw" if page == "play" else "play"
+        for path in (f"/{page}.html", f"/static/{page}.js", f"/{other}.js", "/server.py", "/..%2Fserver.py"):
+            assert client.get(path).status_code == 404, path
+
+
+def test_every_page_file_is_package_data_a_wheel_ships():
+    root = Path(play.__file__).parents[1]
+    patterns = tomllib.loads((root.parent / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]
+    shipped = {path for pattern in patterns["skena_bench"] for path in root.glob(pattern)}
+    files = set(STATIC.iterdir())
+    assert {f.suffix for f in files} == {".html", ".css", ".js"} and files <= shipped, sorted(files - shipped)
 
 
 def test_a_request_for_another_host_is_refused_and_this_machine_is_answered(draw_app, play_state):

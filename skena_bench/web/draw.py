@@ -11,7 +11,8 @@ episode with the drawn sketch.
 
 The server (FastAPI) binds 127.0.0.1 unless told otherwise, serves only its fixed routes (no path comes from the
 request), and refuses strokes that are malformed or outside the canvas with 422, and a body larger than the largest
-drawing its limits allow with 413 before reading it (``skena_bench.web.play.PageGuard``).
+drawing its limits allow with 413 before reading it (``skena_bench.web.server.PageGuard``). The page itself is
+``static/draw.html`` with its CSS and JavaScript beside it.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from skena_bench.errors import InvalidArgument
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers
 from skena_bench.sketch.topdown import View, draw_layout
-from skena_bench.web.play import depth_image, page_app, png_base64, png_bytes, start_server
+from skena_bench.web.server import depth_image, page_app, png_base64, png_bytes, start_server
 
 CANVAS = 512
 """Side of the drawing canvas in pixels (the stored sketch is resized to the env's sketch size)."""
@@ -258,15 +259,11 @@ def save(task: DrawTask, drawing: Drawing, sketch_size: int = 256) -> Path:
 def make_app(task: DrawTask):
     """The FastAPI app of one drawing session."""
     from fastapi import HTTPException
-    from fastapi.responses import HTMLResponse, Response
+    from fastapi.responses import Response
 
     from skena_bench.errors import UserError
 
-    app = page_app("skena-bench draw", MAX_BODY)
-
-    @app.get("/", response_class=HTMLResponse)
-    def page() -> str:
-        return PAGE
+    app = page_app("skena-bench draw", "draw", MAX_BODY)
 
     @app.get("/api/info")
     def info() -> dict[str, Any]:
@@ -337,139 +334,3 @@ def run_draw(task: DrawTask, host: str = "127.0.0.1", port: int = 8766, open_bro
     if task.saved:
         print(f"stored {task.saved[-1]}; play it with gymnasium.make('skena/SkeNa-v1', split={task.split!r}, "
               f"user_sketches={str(task.store)!r})")  # fmt: skip
-
-
-PAGE = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>skena-bench draw</title>
-<style>
-body { font-family: system-ui, sans-serif; margin: 1.5em; }
-.panes { display: flex; gap: 1.5em; align-items: flex-start; flex-wrap: wrap; }
-.paper { position: relative; width: 512px; height: 512px; background: #fff; border: 1px solid #888;
-         touch-action: none; }
-.paper canvas, .paper img { position: absolute; left: 0; top: 0; width: 512px; height: 512px; }
-#markers { pointer-events: none; }
-#reference { width: 512px; height: 512px; border: 1px solid #bbb; }
-#views img { width: 256px; height: 256px; image-rendering: pixelated; border: 1px solid #bbb; }
-button { font-size: 1.05em; margin: 0.2em; padding: 0.35em 0.8em; }
-button.on { background: #335; color: #fff; }
-#stored { width: 256px; height: 256px; border: 1px solid #bbb; }
-</style></head><body>
-<h1>skena-bench: draw the sketch of <span id="episode">...</span></h1>
-<p id="how"></p>
-<div class="panes">
-  <figure id="layout" hidden><img id="reference" alt="the layout to draw from">
-    <figcaption>what you draw from: the true layout, the route dotted in orange</figcaption></figure>
-  <figure id="views" hidden><div><img id="depth" alt="depth"> <img id="rgb" alt="rgb"></div>
-    <div><button id="prev">&larr; back</button><button id="playb">play</button><button id="next">on &rarr;</button>
-    <input id="slider" type="range" min="0" value="0"> <span id="frame"></span></div>
-    <figcaption>what you draw from: the walk from start to goal (depth, near is bright; and colour)</figcaption>
-  </figure>
-  <figure><div class="paper"><canvas id="ink" width="512" height="512"></canvas>
-    <img id="markers" src="/markers.png" alt=""></div>
-    <figcaption>your sketch (blue: the start, its arrow the way you face; purple: the goal; both placed for you)
-    </figcaption>
-    <div><button id="pen" class="on">pen</button><button id="eraser">eraser</button><button id="undo">undo</button>
-    <button id="clear">clear</button><button id="save">save</button></div>
-    <p id="status">draw the walls and rooms between the start and the goal</p>
-  </figure>
-  <figure id="result" hidden><img id="stored" alt="the stored sketch">
-    <figcaption>stored: the sketch as the agent will see it</figcaption></figure>
-</div>
-<script>
-var strokes = [], current = null, tool = "pen", frames = [], shown = 0, timer = null;
-var widths = {pen: 4, eraser: 24};
-var canvas = document.getElementById("ink"), ctx = canvas.getContext("2d");
-function redraw() {
-  ctx.clearRect(0, 0, canvas.width, canvas.height);
-  strokes.forEach(function (s) {
-    ctx.globalCompositeOperation = s.tool === "pen" ? "source-over" : "destination-out";
-    ctx.strokeStyle = "rgb(30,30,30)"; ctx.fillStyle = "rgb(30,30,30)";
-    ctx.lineWidth = s.width; ctx.lineCap = "round"; ctx.lineJoin = "round";
-    ctx.beginPath();
-    if (s.points.length === 1) {
-      ctx.arc(s.points[0][0], s.points[0][1], Math.max(1, Math.floor(s.width / 2)), 0, 2 * Math.PI); ctx.fill();
-    } else {
-      ctx.moveTo(s.points[0][0], s.points[0][1]);
-      s.points.slice(1).forEach(function (p) { ctx.lineTo(p[0], p[1]); });
-      ctx.stroke();
-    }
-  });
-  ctx.globalCompositeOperation = "source-over";
-}
-function at(e) {
-  var r = canvas.getBoundingClientRect();
-  return [Math.round((e.clientX - r.left) * canvas.width / r.width * 10) / 10,
-          Math.round((e.clientY - r.top) * canvas.height / r.height * 10) / 10];
-}
-canvas.addEventListener("pointerdown", function (e) {
-  canvas.setPointerCapture(e.pointerId);
-  current = {tool: tool, width: widths[tool], points: [at(e)]}; strokes.push(current); redraw();
-});
-canvas.addEventListener("pointermove", function (e) { if (current) { current.points.push(at(e)); redraw(); } });
-function end() { current = null; }
-canvas.addEventListener("pointerup", end); canvas.addEventListener("pointercancel", end);
-function pick(t) {
-  tool = t;
-  document.getElementById("pen").className = t === "pen" ? "on" : "";
-  document.getElementById("eraser").className = t === "eraser" ? "on" : "";
-}
-document.getElementById("pen").onclick = function () { pick("pen"); };
-document.getElementById("eraser").onclick = function () { pick("eraser"); };
-document.getElementById("undo").onclick = function () { strokes.pop(); redraw(); };
-document.getElementById("clear").onclick = function () { strokes = []; redraw(); };
-document.getElementById("save").onclick = function () {
-  var status = document.getElementById("status");
-  status.textContent = "saving...";
-  fetch("/api/save", {method: "POST", headers: {"Content-Type": "application/json"},
-                      body: JSON.stringify({strokes: strokes})}).then(function (r) {
-    return r.json().then(function (body) { return {ok: r.ok, body: body}; });
-  }).then(function (res) {
-    if (!res.ok) {
-      var d = res.body.detail;
-      status.textContent = "not saved: " + (typeof d === "string" ? d : JSON.stringify(d));
-      return;
-    }
-    status.textContent = "saved " + res.body.stored + " (" + strokes.length + " strokes)";
-    document.getElementById("stored").src = "/stored.png?" + Date.now();
-    document.getElementById("result").hidden = false;
-  });
-};
-function showFrame(i) {
-  if (!frames.length) return;
-  shown = Math.max(0, Math.min(frames.length - 1, i));
-  document.getElementById("depth").src = "data:image/png;base64," + frames[shown].depth;
-  var rgb = document.getElementById("rgb");
-  if (frames[shown].rgb) { rgb.src = "data:image/png;base64," + frames[shown].rgb; rgb.hidden = false; }
-  else { rgb.hidden = true; }
-  document.getElementById("slider").value = shown;
-  document.getElementById("frame").textContent = "step " + shown + " of " + (frames.length - 1);
-}
-document.getElementById("prev").onclick = function () { showFrame(shown - 1); };
-document.getElementById("next").onclick = function () { showFrame(shown + 1); };
-document.getElementById("slider").oninput = function (e) { showFrame(parseInt(e.target.value, 10)); };
-document.getElementById("playb").onclick = function () {
-  if (timer) { clearInterval(timer); timer = null; return; }
-  if (shown >= frames.length - 1) showFrame(0);
-  timer = setInterval(function () {
-    if (shown >= frames.length - 1) { clearInterval(timer); timer = null; } else { showFrame(shown + 1); }
-  }, 200);
-};
-fetch("/api/info").then(function (r) { return r.json(); }).then(function (info) {
-  document.getElementById("episode").textContent = info.episode_id + " (" + info.split + ")";
-  var how = document.getElementById("how");
-  if (info.mode === "layout") {
-    document.getElementById("reference").src = "/reference.png";
-    document.getElementById("layout").hidden = false;
-    how.textContent = "Copy the rooms and walls the route passes through, by hand, onto the paper on the right.";
-  } else {
-    document.getElementById("views").hidden = false;
-    how.textContent = "Watch the walk from start to goal, then draw the rooms and walls you passed, as you " +
-      "remember them, with the start facing up.";
-    fetch("/api/frames").then(function (r) { return r.json(); }).then(function (f) {
-      frames = f; document.getElementById("slider").max = f.length - 1; showFrame(0);
-    });
-  }
-  document.body.dataset.ready = "1";
-});
-</script></body></html>
-"""

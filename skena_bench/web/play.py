@@ -4,27 +4,34 @@ The person is an agent (``HumanAgent``, registered as ``human``, not privileged)
 the same env, every finished episode appended to the sidecar as it ends (a closed browser or a killed server loses
 nothing; ``--resume`` continues), and a normal results file that ``validate`` and ``leaderboard`` take. The agent
 runs in the runner's worker process; it hands each observation to the page's server (in the ``play`` process)
-through a ``multiprocessing`` manager's queues and waits for the person's action. The server
-(``skena_bench.web.server``, FastAPI) accepts only the four actions, and sends the true layout only after an
-episode has ended: the recorder's picture of the walked path over it, with the episode's metrics.
+through a ``multiprocessing`` manager's queues and waits for the person's action. The page's server (FastAPI,
+made by ``make_app``) accepts only the four actions, and sends the true layout only after an episode has ended: the
+recorder's picture of the walked path over it, with the episode's metrics.
+
+Routes: ``GET /`` the page (``static/play.html``, its CSS and JavaScript beside it); ``GET /api/state`` what to
+show now (the sketch, depth and RGB of the current step, or the summary of the episode that just ended, or that the
+run is over); ``POST /api/action`` one of the four actions, a JSON integer 0..3 (anything else, ``"1"``, ``true`` or
+``1.0`` too, is refused with 422, and an action when none is awaited with 409); ``GET /records/{name}`` a picture
+the recorder wrote after an episode (names outside the record folder are refused with 404, a name holding a NUL byte
+with 400). Served behind ``skena_bench.web.server.PageGuard``.
 """
 
-from __future__ import annotations
-
-import base64
-import contextlib
+# No ``from __future__ import annotations`` here: FastAPI reads the type of ``act``'s body from its annotation, and
+# that type (``Action``) is made inside ``make_app``, where a postponed, string annotation could not find it. It is
+# made there so that the agent's process, which imports this module, never imports pydantic.
 import json
 import os
 import queue
+import threading
+from dataclasses import dataclass, field
 from multiprocessing.managers import BaseManager
 from pathlib import Path
-from typing import Any
-
-import cv2
-import numpy as np
+from typing import Annotated, Any
 
 from skena_bench.agents import EpisodeStart
+from skena_bench.core import file_stem
 from skena_bench.errors import InvalidArgument, UserError
+from skena_bench.web.server import check_port, depth_image, page_app, png_base64, start_server
 
 ADDRESS_VARIABLE = "SKENA_PLAY_ADDRESS"
 AUTHKEY_VARIABLE = "SKENA_PLAY_AUTHKEY"
@@ -58,143 +65,11 @@ Channel.register("actions", callable=actions)
 
 def serve_channel() -> tuple[str, str]:
     """Serve the queues from a thread of this process; (address, authkey hex) for the agent's env vars."""
-    import threading
-
     authkey = os.urandom(16)
     server = Channel(address=("127.0.0.1", 0), authkey=authkey).get_server()
     threading.Thread(target=server.serve_forever, daemon=True, name="play-channel").start()
     host, port = server.address
     return f"{host}:{port}", authkey.hex()
-
-
-def png_bytes(image: np.ndarray) -> bytes:
-    """An RGB, RGBA or grey uint8 image as PNG bytes."""
-    if image.ndim == 3:
-        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
-    ok, data = cv2.imencode(".png", image)
-    assert ok
-    return data.tobytes()
-
-
-def png_base64(image: np.ndarray) -> str:
-    """An RGB, RGBA or grey uint8 image as a base64 PNG."""
-    return base64.b64encode(png_bytes(image)).decode()
-
-
-def check_port(port: int) -> None:
-    """InvalidArgument unless a page can be served on ``port`` and reached at the URL that names it (1..65535)."""
-    if not 1 <= port <= 65535:
-        raise InvalidArgument(f"--port {port} is outside 1..65535; give a free port, e.g. --port 8765")
-
-
-def page_hosts(host: str, port: int) -> frozenset[str]:
-    """The ``Host`` headers a page served on ``host``:``port`` answers: this machine's names, and ``host`` itself."""
-    names = {"127.0.0.1", "localhost", (f"[{host}]" if ":" in host else host).lower()}
-    return frozenset({f"{name}:{port}" for name in names} | (names if port == 80 else set()))
-
-
-class PageGuard:
-    """The page's app behind the checks every page server makes before the app sees a request (an ASGI app).
-
-    A request is answered only when its ``Host`` is one of ``page_hosts`` (so a web page elsewhere that rebinds its
-    own name to 127.0.0.1 cannot drive the session: 421), and its body is at most the app's ``max_body`` bytes
-    (see ``page_app``): refused from its Content-Length before a byte is read, or as soon as the streamed bytes
-    pass the limit (413).
-    """
-
-    def __init__(self, app, host: str, port: int):
-        self.app, self.hosts, self.max_body = app, page_hosts(host, port), int(app.state.max_body)
-
-    async def __call__(self, scope, receive, send) -> None:
-        if scope["type"] != "http":
-            await self.app(scope, receive, send)
-            return
-        hosts = [value.decode("latin-1").lower() for key, value in scope["headers"] if key == b"host"]
-        lengths = [value for key, value in scope["headers"] if key == b"content-length"]
-        if len(hosts) != 1 or hosts[0] not in self.hosts:
-            asked = ", ".join(hosts) or "none"
-            await _refuse(send, 421, f"this page answers only requests for {' or '.join(sorted(self.hosts))} "
-                                     f"(the request's Host: {asked})")  # fmt: skip
-            return
-        if any(int(length) > self.max_body for length in lengths):  # h11 has refused lengths not a number
-            await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
-            return
-        messages, size = [], 0
-        while True:  # read the body here, so that no more than max_body bytes of it are ever held
-            message = await receive()
-            messages.append(message)
-            size += len(message.get("body", b""))
-            if size > self.max_body:
-                await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
-                return
-            if message["type"] != "http.request" or not message.get("more_body", False):
-                break
-
-        async def replay():
-            return messages.pop(0) if messages else await receive()
-
-        await self.app(scope, replay, send)
-
-
-async def _refuse(send, status: int, reason: str) -> None:
-    """Answer ``status`` with ``{"detail": reason}``, as the pages' own refusals do."""
-    body = json.dumps({"detail": reason}).encode()
-    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
-               (b"connection", b"close")]  # fmt: skip
-    await send({"type": "http.response.start", "status": status, "headers": headers})
-    await send({"type": "http.response.body", "body": body})
-
-
-def page_app(title: str, max_body: int):
-    """A FastAPI app for a page that takes bodies of at most ``max_body`` bytes (its ``PageGuard`` refuses larger
-    ones): no docs routes, and a body that does not validate refused with 422 and one line naming each bad field
-    (FastAPI's own answer echoes the values, and fails with a 500 on NaN or 1e400)."""
-    from fastapi import FastAPI
-    from fastapi.exceptions import RequestValidationError
-    from fastapi.responses import JSONResponse
-
-    app = FastAPI(title=title, docs_url=None, redoc_url=None, openapi_url=None)
-    app.state.max_body = max_body
-
-    @app.exception_handler(RequestValidationError)
-    async def refuse(request, exc: RequestValidationError) -> JSONResponse:
-        problems = "; ".join(f"{'.'.join(str(k) for k in e['loc'])}: {e['msg']}" for e in exc.errors())
-        return JSONResponse({"detail": problems}, status_code=422)
-
-    return app
-
-
-def start_server(app, host: str, port: int, name: str):
-    """Serve ``app`` behind a ``PageGuard`` with uvicorn from a daemon thread; (server, thread) once it answers.
-
-    InvalidArgument for a port outside 1..65535, or when it cannot serve there (the port in use, say) instead of
-    waiting for a server that never starts.
-    """
-    import threading
-    import time
-
-    import uvicorn
-
-    check_port(port)
-    server = uvicorn.Server(uvicorn.Config(PageGuard(app, host, port), host=host, port=port,
-                                           log_level="warning"))  # fmt: skip
-
-    def run() -> None:
-        with contextlib.suppress(SystemExit):  # uvicorn exits when it cannot bind (and logs why); reported below
-            server.run()
-
-    thread = threading.Thread(target=run, daemon=True, name=name)
-    thread.start()
-    while not server.started:
-        if not thread.is_alive():
-            raise InvalidArgument(f"could not serve on {host}:{port} (is the port in use? pass --port)")
-        time.sleep(0.05)
-    return server, thread
-
-
-def depth_image(depth: np.ndarray, max_depth: float = 5.0) -> np.ndarray:
-    """Depth (H, W, 1) metres as a grey uint8 image, near bright, far dark."""
-    return (255 * (1 - np.clip(depth[..., 0] / max_depth, 0, 1))).astype(np.uint8)
 
 
 class HumanAgent:
@@ -239,6 +114,103 @@ class HumanAgent:
         return int(action)
 
 
+ACTIONS = {0: "STOP", 1: "MOVE_FORWARD", 2: "TURN_LEFT", 3: "TURN_RIGHT"}
+MAX_BODY = 1024
+"""The largest body the server takes, in bytes: an action is ``{"action": 3}``."""
+
+
+@dataclass
+class PlayState:
+    """What the page is shown, updated by the pump thread from the agent's observations."""
+
+    sidecar: Path
+    """The run's sidecar: each finished episode's record, for the summary."""
+    records: Path
+    """The recorder's folder: a picture per finished episode (its path over the true layout)."""
+    results: Path | None = None
+    """The results file, where the records are once the run is over (the sidecar is then gone)."""
+    current: dict[str, Any] | None = None
+    """The observation waiting for an action (None between episodes)."""
+    finished: list[str] = field(default_factory=list)
+    """Episode ids played to the end in this session, in order."""
+    done: bool = False
+    """The run is over (every episode played)."""
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def pump(self, stop: threading.Event) -> None:
+        """Take observations from the agent as they come (a thread)."""
+        while not stop.is_set():
+            try:
+                message = observations().get(timeout=0.2)
+            except queue.Empty:
+                continue
+            with self.lock:
+                previous = self.current
+                if previous is not None and previous["episode_id"] != message["episode_id"]:
+                    self.finished.append(previous["episode_id"])
+                self.current = message
+
+    def summary(self, episode_id: str) -> dict[str, Any] | None:
+        """The sidecar record of a finished episode and its picture's URL; None until the record is written."""
+        records: list[dict[str, Any]] = []
+        if self.sidecar.is_file():
+            records = [json.loads(line) for line in self.sidecar.read_text().splitlines() if line.strip()]
+        elif self.results is not None and self.results.is_file():
+            records = json.loads(self.results.read_text())["episodes"]
+        for record in records:
+            if record.get("episode_id") == episode_id:
+                keys = ("success", "spl", "soft_spl", "dtg", "steps", "collisions", "called_stop")
+                picture = f"/records/{file_stem(episode_id)}.png"
+                return {"episode_id": episode_id, **{k: record[k] for k in keys}, "picture": picture}
+        return None
+
+
+def make_app(state: PlayState):
+    """The FastAPI app of one play session."""
+    from fastapi import HTTPException
+    from fastapi.responses import FileResponse
+    from pydantic import BaseModel, Field
+
+    class Action(BaseModel):
+        """The body of ``POST /api/action``."""
+
+        action: Annotated[int, Field(strict=True, ge=0, le=3)]  # strict: "1", true and 1.0 are not actions
+
+    app = page_app("skena-bench play", "play", MAX_BODY)
+
+    @app.get("/api/state")
+    def current() -> dict[str, Any]:
+        with state.lock:
+            now = dict(state.current) if state.current else None
+            last = state.finished[-1] if state.finished else None
+        ended = state.summary(now["episode_id"]) if now else None
+        if ended is not None:  # the agent's last observation of an episode is answered: it has ended
+            last, now = now["episode_id"], None
+        return {"observation": now, "last": state.summary(last) if last else None, "done": state.done,
+                "finished": len(state.finished)}  # fmt: skip
+
+    @app.post("/api/action")
+    def act(body: Action) -> dict[str, Any]:
+        with state.lock:
+            if state.current is None or state.current.get("answered"):
+                raise HTTPException(409, "no step is waiting for an action")
+            state.current["answered"] = True
+        actions().put(body.action)
+        return {"action": ACTIONS[body.action]}
+
+    @app.get("/records/{name}")
+    def picture(name: str):
+        if "\x00" in name:  # Path would raise on it
+            raise HTTPException(400, "a picture's name holds no NUL byte (%00)")
+        root = state.records.resolve()
+        path = (root / name).resolve()
+        if path.parent != root or path.suffix != ".png" or not path.is_file():
+            raise HTTPException(404, "no such picture")
+        return FileResponse(path, media_type="image/png")
+
+    return app
+
+
 def run_play(
     split: str,
     out: str,
@@ -261,13 +233,11 @@ def run_play(
     ``stay``: keep serving after the last episode (for its summary) until Ctrl-C, or until the ``threading.Event``
     ``stay_until`` is set. ``on_ready(url)`` is called once the server answers (tests drive the page from it).
     """
-    import threading
     import time
     import webbrowser
 
     from skena_bench.eval.runner import EvalConfig, run_eval, sidecar_path
     from skena_bench.sim.renderer import renderer_class
-    from skena_bench.web.server import PlayState, make_app
 
     check_port(port)  # before the channel and the run start, as start_server checks it for every page
     results = Path(out)

@@ -1,193 +1,174 @@
-"""The play page's server (FastAPI): the observation to show, the person's action, finished episodes' pictures.
+"""What every page's server shares (``skena-bench play`` and ``skena-bench draw``): the guard in front of its app,
+the app itself with the page's own files, the start, and the pictures pages show.
 
-Routes: ``GET /`` the page; ``GET /api/state`` what to show now (the sketch, depth and RGB of the current step, or
-the summary of the episode that just ended, or that the run is over); ``POST /api/action`` one of the four actions,
-a JSON integer 0..3 (anything else, ``"1"``, ``true`` or ``1.0`` too, is refused with 422, and an action when none
-is awaited with 409); ``GET /records/{name}`` a picture the recorder wrote after an episode (names outside the
-record folder are refused with 404, a name holding a NUL byte with 400). Bound to 127.0.0.1 unless ``--host`` says
-otherwise; served behind ``skena_bench.web.play.PageGuard``.
+A page's HTML, CSS and JavaScript are files of this package (``skena_bench/web/static/<page>.html|css|js``, read
+with ``importlib.resources``), served at ``GET /``, ``GET /<page>.css`` and ``GET /<page>.js``: fixed routes, no
+path comes from the request. Bound to 127.0.0.1 unless ``--host`` says otherwise; every request passes
+``PageGuard`` first. FastAPI and uvicorn (the ``web`` extra) are imported only when an app is made or served, so
+the human agent's process, which imports ``skena_bench.web.play``, needs neither.
 """
 
 from __future__ import annotations
 
+import base64
+import contextlib
 import json
-import queue
-import threading
-from dataclasses import dataclass, field
-from pathlib import Path
-from typing import Annotated, Any
+from importlib import resources
 
-from pydantic import BaseModel, Field
+import cv2
+import numpy as np
 
-from skena_bench.core import file_stem
-from skena_bench.web import play
+from skena_bench.errors import InvalidArgument
 
-ACTIONS = {0: "STOP", 1: "MOVE_FORWARD", 2: "TURN_LEFT", 3: "TURN_RIGHT"}
-MAX_BODY = 1024
-"""The largest body the server takes, in bytes: an action is ``{"action": 3}``."""
+PAGE_FILES = {".html": "text/html; charset=utf-8", ".css": "text/css; charset=utf-8",
+              ".js": "text/javascript; charset=utf-8"}  # fmt: skip
+"""A page's files: suffix -> the media type it is served as."""
 
 
-class Action(BaseModel):
-    """The body of ``POST /api/action``."""
-
-    action: Annotated[int, Field(strict=True, ge=0, le=3)]  # strict: "1", true and 1.0 are not actions
-
-
-@dataclass
-class PlayState:
-    """What the page is shown, updated by the pump thread from the agent's observations."""
-
-    sidecar: Path
-    """The run's sidecar: each finished episode's record, for the summary."""
-    records: Path
-    """The recorder's folder: a picture per finished episode (its path over the true layout)."""
-    results: Path | None = None
-    """The results file, where the records are once the run is over (the sidecar is then gone)."""
-    current: dict[str, Any] | None = None
-    """The observation waiting for an action (None between episodes)."""
-    finished: list[str] = field(default_factory=list)
-    """Episode ids played to the end in this session, in order."""
-    done: bool = False
-    """The run is over (every episode played)."""
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def pump(self, stop: threading.Event) -> None:
-        """Take observations from the agent as they come (a thread)."""
-        while not stop.is_set():
-            try:
-                message = play.observations().get(timeout=0.2)
-            except queue.Empty:
-                continue
-            with self.lock:
-                previous = self.current
-                if previous is not None and previous["episode_id"] != message["episode_id"]:
-                    self.finished.append(previous["episode_id"])
-                self.current = message
-
-    def summary(self, episode_id: str) -> dict[str, Any] | None:
-        """The sidecar record of a finished episode and its picture's URL; None until the record is written."""
-        records: list[dict[str, Any]] = []
-        if self.sidecar.is_file():
-            records = [json.loads(line) for line in self.sidecar.read_text().splitlines() if line.strip()]
-        elif self.results is not None and self.results.is_file():
-            records = json.loads(self.results.read_text())["episodes"]
-        for record in records:
-            if record.get("episode_id") == episode_id:
-                keys = ("success", "spl", "soft_spl", "dtg", "steps", "collisions", "called_stop")
-                picture = f"/records/{file_stem(episode_id)}.png"
-                return {"episode_id": episode_id, **{k: record[k] for k in keys}, "picture": picture}
-        return None
+def page_file(page: str, suffix: str) -> str:
+    """The text of ``static/<page><suffix>``, a file shipped in the package."""
+    return (resources.files("skena_bench.web") / "static" / f"{page}{suffix}").read_text(encoding="utf-8")
 
 
-def make_app(state: PlayState):
-    """The FastAPI app of one play session."""
-    from fastapi import HTTPException
-    from fastapi.responses import FileResponse, HTMLResponse
+def png_bytes(image: np.ndarray) -> bytes:
+    """An RGB, RGBA or grey uint8 image as PNG bytes."""
+    if image.ndim == 3:
+        image = cv2.cvtColor(image, cv2.COLOR_RGBA2BGRA if image.shape[2] == 4 else cv2.COLOR_RGB2BGR)
+    ok, data = cv2.imencode(".png", image)
+    assert ok
+    return data.tobytes()
 
-    app = play.page_app("skena-bench play", MAX_BODY)
 
-    @app.get("/", response_class=HTMLResponse)
-    def page() -> str:
-        return PAGE
+def png_base64(image: np.ndarray) -> str:
+    """An RGB, RGBA or grey uint8 image as a base64 PNG."""
+    return base64.b64encode(png_bytes(image)).decode()
 
-    @app.get("/api/state")
-    def current() -> dict[str, Any]:
-        with state.lock:
-            now = dict(state.current) if state.current else None
-            last = state.finished[-1] if state.finished else None
-        ended = state.summary(now["episode_id"]) if now else None
-        if ended is not None:  # the agent's last observation of an episode is answered: it has ended
-            last, now = now["episode_id"], None
-        return {"observation": now, "last": state.summary(last) if last else None, "done": state.done,
-                "finished": len(state.finished)}  # fmt: skip
 
-    @app.post("/api/action")
-    def act(body: Action) -> dict[str, Any]:
-        with state.lock:
-            if state.current is None or state.current.get("answered"):
-                raise HTTPException(409, "no step is waiting for an action")
-            state.current["answered"] = True
-        play.actions().put(body.action)
-        return {"action": ACTIONS[body.action]}
+def check_port(port: int) -> None:
+    """InvalidArgument unless a page can be served on ``port`` and reached at the URL that names it (1..65535)."""
+    if not 1 <= port <= 65535:
+        raise InvalidArgument(f"--port {port} is outside 1..65535; give a free port, e.g. --port 8765")
 
-    @app.get("/records/{name}")
-    def picture(name: str):
-        if "\x00" in name:  # Path would raise on it
-            raise HTTPException(400, "a picture's name holds no NUL byte (%00)")
-        root = state.records.resolve()
-        path = (root / name).resolve()
-        if path.parent != root or path.suffix != ".png" or not path.is_file():
-            raise HTTPException(404, "no such picture")
-        return FileResponse(path, media_type="image/png")
 
+def page_hosts(host: str, port: int) -> frozenset[str]:
+    """The ``Host`` headers a page served on ``host``:``port`` answers: this machine's names, and ``host`` itself."""
+    names = {"127.0.0.1", "localhost", (f"[{host}]" if ":" in host else host).lower()}
+    return frozenset({f"{name}:{port}" for name in names} | (names if port == 80 else set()))
+
+
+class PageGuard:
+    """The page's app behind the checks every page server makes before the app sees a request (an ASGI app).
+
+    A request is answered only when its ``Host`` is one of ``page_hosts`` (so a web page elsewhere that rebinds its
+    own name to 127.0.0.1 cannot drive the session: 421), and its body is at most the app's ``max_body`` bytes
+    (see ``page_app``): refused from its Content-Length before a byte is read, or as soon as the streamed bytes
+    pass the limit (413).
+    """
+
+    def __init__(self, app, host: str, port: int):
+        self.app, self.hosts, self.max_body = app, page_hosts(host, port), int(app.state.max_body)
+
+    async def __call__(self, scope, receive, send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        hosts = [value.decode("latin-1").lower() for key, value in scope["headers"] if key == b"host"]
+        lengths = [value for key, value in scope["headers"] if key == b"content-length"]
+        if len(hosts) != 1 or hosts[0] not in self.hosts:
+            asked = ", ".join(hosts) or "none"
+            await _refuse(send, 421, f"this page answers only requests for {' or '.join(sorted(self.hosts))} "
+                                     f"(the request's Host: {asked})")  # fmt: skip
+            return
+        if any(int(length) > self.max_body for length in lengths):  # h11 has refused lengths not a number
+            await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
+            return
+        messages, size = [], 0
+        while True:  # read the body here, so that no more than max_body bytes of it are ever held
+            message = await receive()
+            messages.append(message)
+            size += len(message.get("body", b""))
+            if size > self.max_body:
+                await _refuse(send, 413, f"the body is larger than this page takes ({self.max_body} bytes)")
+                return
+            if message["type"] != "http.request" or not message.get("more_body", False):
+                break
+
+        async def replay():
+            return messages.pop(0) if messages else await receive()
+
+        await self.app(scope, replay, send)
+
+
+async def _refuse(send, status: int, reason: str) -> None:
+    """Answer ``status`` with ``{"detail": reason}``, as the pages' own refusals do."""
+    body = json.dumps({"detail": reason}).encode()
+    headers = [(b"content-type", b"application/json"), (b"content-length", str(len(body)).encode()),
+               (b"connection", b"close")]  # fmt: skip
+    await send({"type": "http.response.start", "status": status, "headers": headers})
+    await send({"type": "http.response.body", "body": body})
+
+
+def page_app(title: str, page: str, max_body: int):
+    """A FastAPI app serving the page ``page`` (``static/<page>.html`` at ``/``, its CSS and JavaScript beside it)
+    that takes bodies of at most ``max_body`` bytes (its ``PageGuard`` refuses larger ones): no docs routes, and a
+    body that does not validate refused with 422 and one line naming each bad field (FastAPI's own answer echoes
+    the values, and fails with a 500 on NaN or 1e400)."""
+    from fastapi import FastAPI
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+
+    app = FastAPI(title=title, docs_url=None, redoc_url=None, openapi_url=None)
+    app.state.max_body = max_body
+
+    @app.exception_handler(RequestValidationError)
+    async def refuse(request, exc: RequestValidationError) -> JSONResponse:
+        problems = "; ".join(f"{'.'.join(str(k) for k in e['loc'])}: {e['msg']}" for e in exc.errors())
+        return JSONResponse({"detail": problems}, status_code=422)
+
+    for suffix, media_type in PAGE_FILES.items():  # read when the app is made: a missing file fails here, not later
+        route = "/" if suffix == ".html" else f"/{page}{suffix}"
+        app.add_api_route(route, _answer(page_file(page, suffix), media_type), methods=["GET"], include_in_schema=False)
     return app
 
 
-PAGE = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>skena-bench play</title>
-<style>
-body { font-family: system-ui, sans-serif; margin: 1.5em; }
-.views { display: flex; gap: 1.5em; align-items: flex-start; }
-img { image-rendering: pixelated; border: 1px solid #999; }
-#depth, #rgb, #sketch { width: 360px; height: 360px; }
-figure { margin: 0; }
-button { font-size: 1.1em; margin: 0.2em; padding: 0.4em 0.9em; }
-#summary img { max-width: 900px; }
-</style></head><body>
-<h1>skena-bench: reach the purple goal using the sketch</h1>
-<p id="status">waiting for the first episode...</p>
-<div class="views" id="views">
-  <figure><img id="sketch" alt="sketch"><figcaption>the sketch (blue: you at the start, purple: the goal)
-  </figcaption></figure>
-  <figure><img id="depth" alt="depth"><figcaption>your depth camera (near is bright)</figcaption></figure>
-  <figure id="rgbview" hidden><img id="rgb" alt="rgb"><figcaption>your colour camera</figcaption></figure>
-</div>
-<p>Keys: <b>W</b> forward 0.25 m, <b>A</b> turn left 30&deg;, <b>D</b> turn right 30&deg;, <b>Space</b> STOP (say you
-are there).</p>
-<div><button id="b1">W forward</button><button id="b2">A left</button><button id="b3">D right</button>
-<button id="b0">Space STOP</button></div>
-<div id="summary"></div>
-<script>
-var waiting = false, shown = null;
-function send(action) {
-  if (!waiting) return;
-  waiting = false;
-  fetch("/api/action", {method: "POST", headers: {"Content-Type": "application/json"},
-                        body: JSON.stringify({action: action})}).then(refresh);
-}
-function refresh() {
-  fetch("/api/state").then(function (r) { return r.json(); }).then(function (s) {
-    var status = document.getElementById("status"), summary = document.getElementById("summary");
-    if (s.last && shown !== s.last.episode_id) {
-      shown = s.last.episode_id;
-      summary.innerHTML = "";
-      var h = document.createElement("h2");
-      h.textContent = "episode " + s.last.episode_id + ": " + (s.last.success ? "success" : "failure") +
-        ", SPL " + (100 * s.last.spl).toFixed(1) + " %, " + s.last.steps + " steps, " +
-        s.last.dtg.toFixed(2) + " m from the goal";
-      var img = document.createElement("img");
-      img.src = s.last.picture; img.alt = "the path you walked over the true layout";
-      summary.appendChild(h); summary.appendChild(img);
-    }
-    if (s.observation) {
-      var o = s.observation;
-      document.getElementById("sketch").src = "data:image/png;base64," + o.sketch;
-      document.getElementById("depth").src = "data:image/png;base64," + o.depth;
-      var rgb = document.getElementById("rgb");
-      if (o.rgb) { rgb.src = "data:image/png;base64," + o.rgb; document.getElementById("rgbview").hidden = false; }
-      status.textContent = "episode " + o.episode_id + ", step " + o.step + " of " + o.max_steps;
-      waiting = !o.answered;
-    } else {
-      status.textContent = s.done ? "all episodes played: the results file is written" : "waiting...";
-    }
-  });
-}
-document.addEventListener("keydown", function (e) {
-  var key = {"w": 1, "a": 2, "d": 3, " ": 0}[e.key.toLowerCase()];
-  if (key !== undefined) { e.preventDefault(); send(key); }
-});
-[0, 1, 2, 3].forEach(function (a) { document.getElementById("b" + a).onclick = function () { send(a); }; });
-setInterval(function () { if (!waiting) refresh(); }, 300);
-refresh();
-</script></body></html>
-"""
+def _answer(content: str, media_type: str):
+    """A route that answers ``content``; it takes no parameter, so nothing of the request reaches the answer."""
+    from fastapi.responses import Response
+
+    def serve():
+        return Response(content, media_type=media_type)
+
+    return serve
+
+
+def start_server(app, host: str, port: int, name: str):
+    """Serve ``app`` behind a ``PageGuard`` with uvicorn from a daemon thread; (server, thread) once it answers.
+
+    InvalidArgument for a port outside 1..65535, or when it cannot serve there (the port in use, say) instead of
+    waiting for a server that never starts.
+    """
+    import threading
+    import time
+
+    import uvicorn
+
+    check_port(port)
+    server = uvicorn.Server(uvicorn.Config(PageGuard(app, host, port), host=host, port=port,
+                                           log_level="warning"))  # fmt: skip
+
+    def run() -> None:
+        with contextlib.suppress(SystemExit):  # uvicorn exits when it cannot bind (and logs why); reported below
+            server.run()
+
+    thread = threading.Thread(target=run, daemon=True, name=name)
+    thread.start()
+    while not server.started:
+        if not thread.is_alive():
+            raise InvalidArgument(f"could not serve on {host}:{port} (is the port in use? pass --port)")
+        time.sleep(0.05)
+    return server, thread
+
+
+def depth_image(depth: np.ndarray, max_depth: float = 5.0) -> np.ndarray:
+    """Depth (H, W, 1) metres as a grey uint8 image, near bright, far dark."""
+    return (255 * (1 - np.clip(depth[..., 0] / max_depth, 0, 1))).astype(np.uint8)
