@@ -88,16 +88,32 @@ class Agent(Protocol):
         """The next action: 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT."""
 
 
+IDENTITY_FIELDS = ("name", "version", "checkpoint_sha256")
+"""What an agent is, as the keys of a results file's agent block: its name, the version it declares and the sha256 of
+its weights (with the task version and the dataset hash, the leaderboard's row). An agent whose behaviour changes
+declares a new version; a change that keeps behaviour (a comment, a refactor) keeps the row. The behavioural test
+(``tests/test_behaviour.py``) replays committed episodes of every shipped agent to hold the shipped ones to that."""
+PROVENANCE_FIELDS = ("spec", "distribution", "distribution_version", "source_sha256")
+"""Where the agent's code came from, as the runner measured it: recorded in every results file and shown in the
+leaderboard's details, but not identity (with ``environment.git_commit``, which the runner records beside them)."""
+
+
 @dataclass(frozen=True)
 class AgentInfo:
-    """How an agent describes itself in a results file: what it says, and what the runner measured."""
+    """How an agent describes itself in a results file: what it says, and what the runner measured.
+
+    ``identity()`` is what the leaderboard keys a row by (``IDENTITY_FIELDS``); ``code_identity()`` is the stricter
+    key a resumed run must share with the run it continues (the code's provenance too, so an edited agent file
+    never mixes into a half-finished run).
+    """
 
     name: str
     """Display name (the agent's ``name`` attribute)."""
     spec: str
     """How it was looked up: registered name, ``module:Class`` or ``file.py:Class``."""
     version: str
-    """The agent's ``version`` attribute."""
+    """The agent's ``version`` attribute ("unversioned" without one): part of its identity, so an agent whose
+    behaviour changes declares a new one."""
     privileged: bool
     """Whether the registry grants it ground truth beyond depth, sketch and odometry (``is_privileged``)."""
     checkpoint: str | None
@@ -109,10 +125,19 @@ class AgentInfo:
     distribution_version: str | None = None
     """That distribution's version."""
     source_sha256: str | None = None
-    """sha256 of the source file that defines the agent class."""
+    """sha256 of the source file that defines the agent class (provenance: a comment changes it)."""
+
+    def identity(self) -> dict[str, str | None]:
+        """What the agent is (``IDENTITY_FIELDS``): name, declared version and checkpoint sha256."""
+        return {key: getattr(self, key) for key in IDENTITY_FIELDS}
+
+    def provenance(self) -> dict[str, str | None]:
+        """Where its code came from (``PROVENANCE_FIELDS``): recorded, shown, not identity."""
+        return {key: getattr(self, key) for key in PROVENANCE_FIELDS}
 
     def code_identity(self) -> dict[str, str | None]:
-        """What a resumed run must share with the run it continues: the code and the weights."""
+        """What a resumed run must share with the run it continues: the code (its provenance, source sha256
+        included, so any edit of the agent's file is refused) and the weights."""
         return {
             "spec": self.spec,
             "distribution": self.distribution,

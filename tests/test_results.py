@@ -15,7 +15,7 @@ import pytest
 from skena_bench.cli import main
 from skena_bench.config import TaskConfig
 from skena_bench.dataset.store import Dataset
-from skena_bench.eval.leaderboard import runs_table, write_leaderboard
+from skena_bench.eval.leaderboard import _provenance_summary, runs_table, write_leaderboard
 from skena_bench.eval.schema import SCHEMA_VERSION, SchemaError, load_results, validate
 from skena_bench.metrics import EpisodeMeasure, aggregate, soft_spl_paper
 from tests.conftest import write
@@ -500,17 +500,32 @@ def test_a_fake_builtin_is_refused(tmp_path, embedded, split_episodes):
     assert int(board[f"{SPLIT} episodes"].iloc[0]) == 400 and "| 1 | oracle 1 † |" in md.read_text()
 
 
-def test_two_agents_sharing_a_display_name_are_two_rows(tmp_path, embedded, split_episodes):
+def test_a_row_is_the_name_version_and_checkpoint_not_the_code(tmp_path, embedded, split_episodes):
     runs, data = tmp_path / "runs", embedded_block(embedded)
-    write(runs, "a.json", split_run(split_episodes, 40, dataset=data, name="planner", spec="a.py:Planner"))
-    write(runs, "b.json", split_run(split_episodes, 80, dataset=data, name="planner", spec="b.py:Planner"))
     write(runs, "c.json", split_run(split_episodes, 60, dataset=data, name="solo", checkpoint_sha256="12" * 32))
     write(runs, "d.json", split_run(split_episodes, 20, dataset=data, name="solo", checkpoint_sha256="34" * 32))
-    _, md, board = write_leaderboard([runs], tmp_path / "lb")  # no "older submission" warning: different agents
-    assert list(board["agent"]) == ["planner", "solo", "planner", "solo"] and list(board["rank"]) == [1, 2, 3, 4]
+    # the same agent from another file, distribution and git commit, with the same records: provenance only
+    moved = split_run(split_episodes, 50, dataset=data, name="mover", spec="b.py:Mover", distribution=None,
+                      end="2026-03-01")  # fmt: skip
+    write(runs, "moved.json", moved | {"agent": {**moved["agent"], "source_sha256": "cd" * 32},
+                                       "environment": {"git_commit": "beef" * 10}})  # fmt: skip
+    write(runs, "mover.json", split_run(split_episodes, 50, dataset=data, name="mover", spec="a.py:Mover"))
+    write(runs, "mover_2.json", split_run(split_episodes, 10, dataset=data, name="mover", version="2"))
+    # two agents claiming one name and version whose records differ: one identity, so a conflict, never two rows
+    write(runs, "p.json", split_run(split_episodes, 40, dataset=data, name="planner", spec="a.py:Planner"))
+    write(runs, "q.json", split_run(split_episodes, 80, dataset=data, name="planner", spec="b.py:Planner"))
+    with pytest.warns(UserWarning, match="moved.json: superseded by .*mover.json: the same episode records"):
+        csv_path, md, board = write_leaderboard([runs], tmp_path / "lb")
+    ranked = board[board["status"] == "ranked"]
+    assert list(ranked["agent"] + " " + ranked["agent_version"]) == ["solo 1", "mover 1", "solo 1", "mover 2"]
     text = md.read_text()
-    assert "| 1 | planner 1 (b.py:Planner) |" in text and "| 3 | planner 1 (a.py:Planner) |" in text
-    assert "| 2 | solo 1 (checkpoint 12121212) |" in text and "| 4 | solo 1 (checkpoint 34343434) |" in text
+    assert "| 1 | solo 1 (checkpoint 12121212) |" in text and "| 3 | solo 1 (checkpoint 34343434) |" in text
+    assert "| 2 | mover 1 |" in text and "| 4 | mover 2 |" in text  # provenance is not in a label
+    [planner] = board[board["agent"] == "planner"].to_dict("records")
+    assert planner["status"] == "conflicting" and pd.isna(planner["rank"])
+    table = {row["agent"] + " " + row["agent_version"]: row for row in csv.DictReader(csv_path.open(newline=""))}
+    assert table["mover 1"]["spec"] == "a.py:Mover" and table["mover 1"]["source_sha256"] == "ab" * 32
+    assert table["mover 1"][f"{SPLIT} superseded"].endswith("moved.json")  # the copy is listed, not lost
 
 
 def test_names_cannot_inject_rows_html_or_formulas(tmp_path, embedded, split_episodes):
@@ -563,3 +578,11 @@ def test_the_html_leaderboard_holds_every_row_escaped_with_its_charts(tmp_path, 
     assert 'data-value="30.000000"' in body  # alpha's SR on the split, a sort key
     assert page.count('aria-label="SR and SPL on') == 1 and 'aria-label="SR against geodesic distance"' in page
     assert "<title>SR 30.0 ± " in page  # the bar's interval, from the recomputed aggregates
+    details = page.split("<details>")[1].split("</details>")[0]  # each row's identity and provenance, in full
+    assert details.count("<tr>") == 4 and f"<code>{'ab' * 32}</code>" in details and "alpha-agents" in details
+
+
+def test_a_rows_provenance_names_each_split_where_its_files_differ():
+    row = {"a file": "a.json", "a spec": "x", "b file": "b.json", "b spec": "x", "c file": "", "c spec": ""}
+    assert _provenance_summary(pd.Series(row), ["a", "b", "c"], "spec") == "x"  # c: no file of the row's there
+    assert _provenance_summary(pd.Series(row | {"b spec": "y"}), ["a", "b", "c"], "spec") == "a: x; b: y"

@@ -11,7 +11,10 @@ hash, its task version is not this skena-bench's) is listed apart as unverified.
 
 A split is ranked only when the file holds every episode of that split exactly once, on data that matched its
 manifest; other runs are listed apart. Rows are ranked only against rows of the same task version and dataset
-(version and full hash). A row is an agent's full identity, not its display name. Several files of one identity,
+(version and full hash). A row is an agent's identity (``agents.IDENTITY_FIELDS``: its name, declared version and
+checkpoint sha256); where its code came from (spec, distribution and version, source sha256, git commit) is
+provenance, shown in the row's details but never splitting a row, so a comment in an agent's file changes no row and
+a run whose behaviour differs under the same identity is a conflict, not a new row. Several files of one identity,
 split and status are all listed: when their records agree, the one with the earliest end time is used (which one
 does not change a number); when they disagree, none is ranked, since nothing in a file (its end time included)
 says which is the original. A sketch-shuffle control (``run.sketch_shuffle``) is listed apart, as a control beside
@@ -39,7 +42,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from skena_bench.agents import builtin_agents
+from skena_bench.agents import IDENTITY_FIELDS, PROVENANCE_FIELDS, builtin_agents
 from skena_bench.config import TASK_VERSION, TaskConfig
 from skena_bench.core import Episode
 from skena_bench.dataset.splits import VAL_SPLITS
@@ -56,11 +59,19 @@ from skena_bench.eval.schema import (
 METRICS = (("success", "SR"), ("spl", "SPL"), ("soft_spl", "SoftSPL"), ("soft_spl_paper", "SoftSPL-paper"),
            ("dtg", "DTG"))  # fmt: skip
 GROUP = ["task_version", "dataset_version", "dataset_hash"]
-IDENTITY = ["agent", "agent_version", "spec", "distribution", "distribution_version", "source_sha256",
-            "checkpoint_sha256"]  # fmt: skip
-"""What makes two rows the same agent. source_sha256 is in it: it hashes the bytes of the defining file, which an
-install copies unchanged, so it differs only where the code differs (a local edit under an unchanged version)."""
+IDENTITY = ["agent", "agent_version", "checkpoint_sha256"]
+"""What makes two rows the same agent (``agents.IDENTITY_FIELDS`` as columns): its name, the version it declares and
+its weights. The code's bytes are not in it: a comment or a refactor keeps the row, and what does change behaviour
+(in any file: the model, the mapping, the env) is caught by replaying episodes (``tests/test_behaviour.py`` for the
+shipped agents, ``--reproduce`` for every ranked row), not by hashing one file."""
+PROVENANCE = ["spec", "distribution", "distribution_version", "source_sha256", "git_commit"]
+"""Where a run's agent came from (``agents.PROVENANCE_FIELDS`` and the file's ``environment.git_commit``): recorded,
+shown in the CSV and in the HTML page's details, never part of a row's identity. A row's value is its files' one
+value, or ``split: value`` per split where they differ."""
 AGENT = [*IDENTITY, "privileged"]
+BOARD_AGENT = ["agent", "agent_version", "spec", "distribution", "distribution_version", "source_sha256",
+               "checkpoint_sha256", "privileged", "git_commit"]  # fmt: skip
+"""The agent's columns in ``leaderboard.csv``, identity and provenance, in the order the CSV has always had them."""
 RANKED, PARTIAL, MODIFIED = "ranked", "partial", "modified data"
 """A run's status: only ranked runs are ranked; the others are listed apart."""
 UNVERIFIED = "unverified"
@@ -433,8 +444,10 @@ def _run_row(r: ResultsFile, path: Path, status: str, reason: str, data: str | N
         "agent": agent["name"],
         "agent_version": agent["version"],
         # None becomes "" so that pandas groups and pivots these rows instead of dropping them
-        **{key: agent[key] or "" for key in IDENTITY[2:]},
+        "checkpoint_sha256": agent["checkpoint_sha256"] or "",
         "privileged": agent["privileged"],
+        **{key: agent[key] or "" for key in PROVENANCE_FIELDS},
+        "git_commit": commit if isinstance(commit := r["environment"].get("git_commit"), str) else "",
         "split": r["split"],
         "status": status,
         "sketch_shuffle": sketch_shuffled(r),
@@ -456,11 +469,10 @@ def _run_row(r: ResultsFile, path: Path, status: str, reason: str, data: str | N
     return row
 
 
-AGENT_BLOCK_IDENTITY = ("name", "version", "spec", "distribution", "distribution_version", "source_sha256",
-                        "checkpoint_sha256")  # fmt: skip
+AGENT_BLOCK_IDENTITY = IDENTITY_FIELDS
 """``IDENTITY`` as the keys of a results file's agent block."""
-RUN_COLUMNS = [*GROUP, *AGENT, "split", "status", "sketch_shuffle", "episodes", "errors", "end_time", "file",
-               "reason", "used", "superseded", "superseded_by", "reproduced", "data", "results",
+RUN_COLUMNS = [*GROUP, *AGENT, *PROVENANCE, "split", "status", "sketch_shuffle", "episodes", "errors", "end_time",
+               "file", "reason", "used", "superseded", "superseded_by", "reproduced", "data", "results",
                *(c for _, m in METRICS for c in (m, f"{m} ci95"))]  # fmt: skip
 """The columns of ``runs_table``: ``used`` (on the board: not refused, not superseded), ``reason`` (why a run is
 not ranked, or which of several files is used), ``superseded`` (the other files of the same identity, split and
@@ -672,6 +684,15 @@ def _reproduced_summary(row: pd.Series, splits: list[str]) -> str:
     return "; ".join(f"{s}: {value}" for s, value in outcomes if value != "verified")
 
 
+def _provenance_summary(row: pd.Series, splits: list[str], key: str) -> str:
+    """One row's provenance field over its splits: the one value its files share, else ``split: value`` each."""
+    values = {s: str(row[f"{s} {key}"]) for s in splits if row.get(f"{s} file")}  # the splits the row holds
+    distinct = set(values.values())
+    if len(distinct) <= 1:
+        return distinct.pop() if distinct else ""
+    return "; ".join(f"{s}: {value or '-'}" for s, value in values.items())
+
+
 def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     """Wide table: one row per identity, dataset and status, ``<split> <metric>`` columns, ranked within datasets.
 
@@ -679,7 +700,8 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     a rank, by mean SR over the val splits (then mean SPL), agents missing a split after complete ones; the rows
     listed apart (partial, modified data, unverified, conflicting, human, user sketches) follow them with no rank,
     then the sketch-shuffle controls (``sketch_shuffle`` true), also with no rank. Per split, the file used, the
-    files it superseded and the reason a run is not ranked; ``reproduced`` says what ``reproduce_rows`` found.
+    files it superseded and the reason a run is not ranked; ``reproduced`` says what ``reproduce_rows`` found; the
+    ``PROVENANCE`` columns say where the agent's code came from (``_provenance_summary``).
     """
     val = runs[runs["used"] & runs["split"].isin(VAL_SPLITS)] if not runs.empty else runs
     if val.empty:
@@ -687,13 +709,16 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     index = [*GROUP, *AGENT, "status", "sketch_shuffle"]
     keyed = val.astype({"episodes": int}).set_index([*index, "split"])  # int: refused rows made the column float
     numbers = keyed[[m for _, m in METRICS] + ["episodes"]].unstack("split")
-    texts = keyed[PER_SPLIT_TEXT].unstack("split").fillna("")
+    texts = keyed[PER_SPLIT_TEXT + PROVENANCE].unstack("split").fillna("")
     wide = pd.concat([numbers, texts], axis=1)
     wide.columns = [f"{split} {metric}" for metric, split in wide.columns]
-    columns = (*[m for _, m in METRICS], "episodes", *PER_SPLIT_TEXT)
+    columns = (*[m for _, m in METRICS], "episodes", *PER_SPLIT_TEXT, *PROVENANCE)
     ordered = [f"{s} {m}" for s in VAL_SPLITS for m in columns if f"{s} {m}" in wide]
     wide = wide[ordered].reset_index()
     present = [s for s in VAL_SPLITS if f"{s} SR" in wide]
+    for key in PROVENANCE:
+        wide[key] = wide.apply(_provenance_summary, axis=1, splits=present, key=key) if len(wide) else ""
+        wide = wide.drop(columns=[f"{s} {key}" for s in present])
     wide["reproduced"] = wide.apply(_reproduced_summary, axis=1, splits=present) if len(wide) else ""
     sr = wide[[f"{s} SR" for s in present]]
     spl = wide[[f"{s} SPL" for s in present]]
@@ -708,7 +733,7 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     ranked = ~wide.pop("unranked")
     wide["rank"] = pd.Series(pd.NA, index=wide.index, dtype="Int64")
     wide.loc[ranked, "rank"] = wide[ranked].groupby(GROUP).cumcount() + 1
-    front = [*GROUP, "rank", "status", *AGENT, "sketch_shuffle", "splits", "mean SR", "mean SPL", "reproduced"]
+    front = [*GROUP, "rank", "status", *BOARD_AGENT, "sketch_shuffle", "splits", "mean SR", "mean SPL", "reproduced"]
     return wide[front + [c for c in wide.columns if c not in front]].reset_index(drop=True)
 
 
@@ -730,13 +755,10 @@ def _fmt(value, digits: int = 1) -> str:
 
 
 DISAMBIGUATION: dict[str, Callable[[str], str]] = {
-    "spec": lambda v: v,
-    "distribution": lambda v: v or "no distribution",
-    "distribution_version": lambda v: v or "no version",
-    "source_sha256": lambda v: f"source {v[:8]}" if v else "source unknown",
     "checkpoint_sha256": lambda v: f"checkpoint {v[:8]}" if v else "no checkpoint",
 }
-"""How a label shows each identity field, when rows sharing a name and version differ in it."""
+"""How a label shows each identity field beyond name and version (``IDENTITY``), when rows sharing a name and
+version differ in it. Provenance never enters a label: rows differing only there are one row."""
 
 
 def agent_labels(board: pd.DataFrame) -> pd.Series:
@@ -799,7 +821,9 @@ FOOTNOTE = (
     "data are listed apart, and so is a person's play (human: it cannot be replayed). Of several files of one agent, "
     "split and status the earliest is used when their records agree; when they disagree none is ranked "
     "(conflicting). [sketch-shuffle] marks a sketch-shuffle control (each episode played with another episode's "
-    "sketch of its split): an agent that scores as well there is not using the sketch; controls are never ranked.\n"
+    "sketch of its split): an agent that scores as well there is not using the sketch; controls are never ranked. "
+    "A row is an agent's name, declared version and checkpoint sha256; where its code came from (spec, distribution "
+    "and version, source sha256, git commit) is provenance, in the CSV's columns and the HTML page's details.\n"
 )
 
 
@@ -864,6 +888,7 @@ def write_leaderboard(
 
         labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
         used = runs[runs["used"]] if not runs.empty else runs
-        page = to_html(board, used, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL, file_notes(runs))
+        details = [k for k in BOARD_AGENT if k != "privileged"]  # privileged: the † says it
+        page = to_html(board, used, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL, file_notes(runs), details)
         (out / "leaderboard.html").write_text(page)
     return csv, md, board

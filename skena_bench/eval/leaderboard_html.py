@@ -2,10 +2,12 @@
 elsewhere, so it opens from disk and can be mailed or published as it is.
 
 Per task and dataset version: the ranked table (click a column head to sort; privileged rows marked †, controls
-and partial runs in their own tables), per val split a bar chart of SR and SPL with their 95 % intervals, and per
-agent SR against the episode's geodesic distance (the episode records binned by distance); under them the files
-refused or superseded, with why. Every name is escaped (``html.escape``); the charts are inline SVG drawn here.
-Nothing is read from disk here: the records come from the runs table, as the leaderboard checked them.
+and partial runs in their own tables), each row's details (its identity and where its code came from: spec,
+distribution and version, source sha256, checkpoint sha256, git commit), per val split a bar chart of SR and SPL with
+their 95 % intervals, and per agent SR against the episode's geodesic distance (the episode records binned by
+distance); under them the files refused or superseded, with why. Every name is escaped (``html.escape``); the
+charts are inline SVG drawn here. Nothing is read from disk here: the records come from the runs table, as the
+leaderboard checked them.
 """
 
 from __future__ import annotations
@@ -31,6 +33,8 @@ td.agent, th.agent { text-align: left; }
 tr.privileged td { color: #777; font-style: italic; }
 .charts { display: flex; flex-wrap: wrap; gap: 1em; }
 .note { color: #555; font-size: 0.85em; max-width: 60em; }
+table.details td { text-align: left; font-size: 0.85em; }
+table.details code { word-break: break-all; }
 """
 
 SORT_SCRIPT = """
@@ -83,6 +87,20 @@ def _table(rows: pd.DataFrame, labels: pd.Series, first: str, splits: list[str])
         body.append(f"<tr{css}>" + "".join(cells) + "</tr>")
     return ('<table class="sortable"><thead><tr>' + "".join(head) + "</tr></thead><tbody>" + "".join(body)
             + "</tbody></table>")  # fmt: skip
+
+
+def details_table(rows: pd.DataFrame, labels: pd.Series, keys: list[str]) -> str:
+    """A folded table of each row's ``keys`` (its identity and provenance columns, as the CSV has them), full
+    values: the label says which agent, the details where its code came from."""
+    head = '<th class="agent">agent</th><th>status</th>' + "".join(f"<th>{_esc(k)}</th>" for k in keys)
+    body = []
+    for i, row in rows.iterrows():
+        cells = [f'<td class="agent">{_esc(labels[i])}</td>', f"<td>{_esc(row['status'])}</td>"]
+        cells += [f"<td><code>{_esc(row[k])}</code></td>" if row[k] else "<td>-</td>" for k in keys]
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return ('<details><summary>Details: each row\'s identity (name, version, checkpoint) and provenance</summary>'
+            '<table class="details"><thead><tr>' + head + "</tr></thead><tbody>" + "".join(body)
+            + "</tbody></table></details>")  # fmt: skip
 
 
 def bar_chart(split: str, runs: pd.DataFrame, labels: dict[str, str]) -> str:
@@ -177,12 +195,14 @@ def to_html(
     ranked: str,
     control: str,
     notes: Iterable[tuple[str, list[tuple[str, str]]]] = (),
+    details: Iterable[str] = (),
 ) -> str:
     """The whole page for a leaderboard ``board`` (``leaderboard.leaderboard()``) and its used ``runs``
     (``runs_table()``, with their ``results``): ``group_keys`` are the columns that make one table (task and
     dataset), ``agent_keys`` an agent's identity (its last one the privileged flag), ``ranked`` and ``control`` the
     status of ranked rows and of sketch-shuffle controls (the leaderboard module's ``GROUP``, ``AGENT``, ``RANKED``
-    and ``CONTROL``), ``notes`` the files not on the board (``leaderboard.file_notes``: heading, [(file, why)])."""
+    and ``CONTROL``), ``notes`` the files not on the board (``leaderboard.file_notes``: heading, [(file, why)]),
+    ``details`` the columns of each row's details (identity and provenance; none: no details)."""
     GROUP, AGENT, RANKED, CONTROL = group_keys, agent_keys, ranked, control  # noqa: N806 - as the module names them
 
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>skena-bench leaderboard</title>",
@@ -206,6 +226,8 @@ def to_html(
         if is_control.any():
             out += ["<h3>Sketch-shuffle controls, not ranked</h3>",
                     _table(group[is_control], labels, "status", splits)]  # fmt: skip
+        if details:
+            out.append(details_table(group, labels, list(details)))
         mine = runs[(runs["task_version"] == task) & (runs["dataset_version"] == dataset)
                     & (runs["dataset_hash"] == digest)]  # fmt: skip
         charts = [bar_chart(s, mine[mine["status"].isin([RANKED, CONTROL])], label_of) for s in splits]

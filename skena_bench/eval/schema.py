@@ -86,15 +86,18 @@ class Aggregates(TypedDict):
 
 
 class AgentBlock(TypedDict):
-    name: str  # the agent's display name (not its identity: see the leaderboard)
-    spec: str  # how it was looked up (registered name, module:Class or file.py:Class)
-    version: str  # the agent's version string
+    """Identity: name, version and checkpoint_sha256 (``agents.IDENTITY_FIELDS``); spec, distribution, its version
+    and source_sha256 are provenance (``agents.PROVENANCE_FIELDS``), recorded and shown, not identity."""
+
+    name: str  # the agent's display name (identity)
+    spec: str  # how it was looked up (registered name, module:Class or file.py:Class) (provenance)
+    version: str  # the version the agent declares (identity)
     privileged: bool  # uses information beyond depth, sketch and odometry
     checkpoint: str | None  # checkpoint path, if any
-    checkpoint_sha256: str | None  # sha256 of the checkpoint file
-    distribution: str | None  # installed distribution providing the agent's code; None for a loose file
-    distribution_version: str | None  # that distribution's version
-    source_sha256: str | None  # sha256 of the source file defining the agent class
+    checkpoint_sha256: str | None  # sha256 of the checkpoint file (identity)
+    distribution: str | None  # installed distribution providing the agent's code; None for a loose file (provenance)
+    distribution_version: str | None  # that distribution's version (provenance)
+    source_sha256: str | None  # sha256 of the source file defining the agent class (provenance)
 
 
 class _DatasetOptional(TypedDict, total=False):
