@@ -20,6 +20,7 @@ import hashlib
 import importlib.util
 import inspect
 import json
+import re
 from importlib.metadata import entry_points
 from pathlib import Path
 
@@ -96,3 +97,23 @@ def test_one_changed_weight_changes_the_replay(tmp_path):
     torch.save(saved, changed)
     found = replay_differences("skenavigator", str(changed))
     assert found and "action" in found[0]
+
+
+def test_a_checkpoint_of_the_other_model_is_one_checkpoint_error(tmp_path):
+    """Both learned agents and both exports read checkpoints through ``skena_baselines.checkpoints``: one error type,
+    one message shape, also for weights that do not fit (SkeNavigator used to raise torch's own error there)."""
+    from skena_baselines.checkpoints import CheckpointError, read_checkpoint
+    from skena_baselines.flodiff.agent import FloDiffAgent
+    from skena_baselines.skenavigator.agent import SkeNavigatorAgent
+
+    flodiff = ROOT / "baselines" / "flodiff" / "weights" / "flodiff.pt"
+    skenavigator = ROOT / "baselines" / "skenavigator" / "weights" / "skenavigator.pt"
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(flodiff))} is not a SkeNavigator checkpoint \(TypeError: "):
+        SkeNavigatorAgent(checkpoint=str(flodiff))
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(skenavigator))} is not a FloDiff checkpoint \(TypeError: "):
+        FloDiffAgent(checkpoint=str(skenavigator))
+    (tmp_path / "model.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match=r"model.pt is not a FloDiff checkpoint \(UnpicklingError: "):
+        FloDiffAgent(checkpoint=str(tmp_path / "model.pt"))
+    with pytest.raises(CheckpointError, match=r"^no checkpoint at .*run/model.pt; give the --out directory"):
+        read_checkpoint(tmp_path / "run" / "model.pt", "FloDiff", "give the --out directory of a training run")

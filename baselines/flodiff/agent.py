@@ -23,16 +23,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from skena_baselines.checkpoints import CheckpointError as CheckpointError  # the agent's error, importable here
+from skena_baselines.checkpoints import load_model
 
 from skena_bench.agents import EpisodeStart
-from skena_bench.errors import UserError
 
 WEIGHTS = Path(__file__).parent / "weights"
 STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
-
-
-class CheckpointError(UserError, ValueError):
-    """A FloDiff checkpoint that cannot be loaded."""
 
 
 def to_start_frame(points: np.ndarray, pose: np.ndarray) -> np.ndarray:
@@ -98,18 +95,9 @@ class FloDiffAgent:
         from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, scheduler
 
         path = Path(checkpoint) if checkpoint is not None else WEIGHTS / f"{self.name}.pt"
-        if not path.is_file():
-            raise CheckpointError(
-                f"no checkpoint at {path}; train one with `python -m skena_baselines.flodiff.train --out RUN "
-                f"--demos DEMOS` and pass --checkpoint RUN/model.pt"
-            )
-        try:
-            saved = torch.load(path, map_location="cpu", weights_only=True)
-            config = FloDiffConfig(**saved["config"])
-            net = FloDiffNet(config)
-            net.load_state_dict({k: v.float() for k, v in saved["model"].items()})
-        except Exception as exc:  # a truncated file, another model's checkpoint, a config from another version
-            raise CheckpointError(f"{path} is not a FloDiff checkpoint ({type(exc).__name__}: {exc})") from None
+        hint = ("train one with `python -m skena_baselines.flodiff.train --out RUN --demos DEMOS` and pass "
+                "--checkpoint RUN/model.pt")  # fmt: skip
+        saved, config, net = load_model(path, "FloDiff", hint, FloDiffConfig, FloDiffNet)
         torch.set_num_threads(1)
         meta = saved.get("meta", {})
         if "stop_distance" in meta:
@@ -121,7 +109,7 @@ class FloDiffAgent:
         self.resolution = config.resolution
         self.sketch_size = config.sketch_size
         self._torch = torch
-        self.net = net.eval()
+        self.net = net
         self._encoder, self._noise = traced(net, config)
         self._scheduler = scheduler(config)
         self._generator = torch.Generator().manual_seed(0)

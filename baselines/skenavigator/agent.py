@@ -16,15 +16,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from skena_baselines.checkpoints import CheckpointError, load_model
 
 from skena_bench.agents import EpisodeStart
-from skena_bench.errors import UserError
 
 WEIGHTS = Path(__file__).parent / "weights"
-
-
-class CheckpointError(UserError, ValueError):
-    """A SkeNavigator checkpoint that cannot be loaded."""
 
 
 class SkeNavigatorAgent:
@@ -45,16 +41,9 @@ class SkeNavigatorAgent:
         from skena_bench.nav.mapping import ExplorationMap, MapConfig
 
         path = Path(checkpoint) if checkpoint is not None else WEIGHTS / f"{self.name}.pt"
-        if not path.is_file():
-            raise CheckpointError(
-                f"no checkpoint at {path}; train one with `python -m skena_baselines.skenavigator.train --variant "
-                f"{self.variant} ...` and pass --checkpoint RUN/model.pt"
-            )
-        try:
-            saved = torch.load(path, map_location="cpu", weights_only=True)
-            config = ModelConfig(**saved["config"])
-        except Exception as exc:  # a truncated file, another format, a config from another version
-            raise CheckpointError(f"{path} is not a SkeNavigator checkpoint ({type(exc).__name__}: {exc})") from None
+        hint = (f"train one with `python -m skena_baselines.skenavigator.train --variant {self.variant} ...` and "
+                "pass --checkpoint RUN/model.pt")  # fmt: skip
+        saved, config, net = load_model(path, "SkeNavigator", hint, ModelConfig, SkeNavigatorNet)
         if config.use_map != (self.variant in ("map", "full")) or config.use_dagp != (self.variant == "full"):
             raise CheckpointError(f"{path} holds a {saved.get('meta', {}).get('variant', '?')!r} model; the agent "
                                   f"{self.name!r} plays variant {self.variant!r}")  # fmt: skip
@@ -67,9 +56,7 @@ class SkeNavigatorAgent:
         self._torch = torch
         if "stop_threshold" in saved.get("meta", {}):  # the decision rule chosen on train episodes (model card)
             self.stop_threshold = saved["meta"]["stop_threshold"]
-        self.net = SkeNavigatorNet(config)
-        self.net.load_state_dict({k: v.float() for k, v in saved["model"].items()})
-        self.net.eval()
+        self.net = net
         self._map = ExplorationMap(MapConfig(size=config.map_size, cell=config.map_cell))
         self._generator = torch.Generator().manual_seed(0)
         self._code: dict[str, Any] | None = None

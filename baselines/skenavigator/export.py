@@ -9,9 +9,10 @@ committed results were measured with, so evaluate after exporting, never before.
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
-import torch
+from skena_baselines.checkpoints import CheckpointError, read_checkpoint
 from skena_baselines.skenavigator.agent import WEIGHTS
 from skena_baselines.skenavigator.train import plot_curve
 from skena_baselines.training import ship_half
@@ -20,8 +21,8 @@ AGENTS = {"skenavigator": "full", "skenavigator-map": "map", "skenavigator-depth
 
 
 def export(run: Path, agent: str, stop_threshold: float | None = None, weights: Path = WEIGHTS) -> Path:
-    saved = torch.load(run / "model.pt", map_location="cpu", weights_only=True)
-    variant = saved["meta"]["variant"]
+    saved = read_checkpoint(run / "model.pt", "SkeNavigator", "give the --out directory of a finished training run")
+    variant = saved.get("meta", {}).get("variant")
     if AGENTS[agent] != variant:
         raise SystemExit(f"{run} trained variant {variant!r}; the agent {agent!r} plays {AGENTS[agent]!r}")
     meta = dict(saved["meta"])
@@ -37,7 +38,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--stop-threshold", type=float, help="STOP when its probability reaches this (chosen on "
                         "train episodes); otherwise sample among the moves")  # fmt: skip
     args = parser.parse_args(argv)
-    out = export(args.run, args.agent, args.stop_threshold)
+    try:
+        out = export(args.run, args.agent, args.stop_threshold)
+    except CheckpointError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 
