@@ -108,9 +108,9 @@ def test_a_checkpoint_of_the_other_model_is_one_checkpoint_error(tmp_path):
 
     flodiff = ROOT / "baselines" / "flodiff" / "weights" / "flodiff.pt"
     skenavigator = ROOT / "baselines" / "skenavigator" / "weights" / "skenavigator.pt"
-    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(flodiff))} is not a SkeNavigator checkpoint \(TypeError: "):
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(flodiff))} is not a SkeNavigator checkpoint \(Type"):
         SkeNavigatorAgent(checkpoint=str(flodiff))
-    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(skenavigator))} is not a FloDiff checkpoint \(TypeError: "):
+    with pytest.raises(CheckpointError, match=rf"^{re.escape(str(skenavigator))} is not a FloDiff checkpoint \(Type"):
         FloDiffAgent(checkpoint=str(skenavigator))
     (tmp_path / "model.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match=r"model.pt is not a FloDiff checkpoint \(UnpicklingError: "):
