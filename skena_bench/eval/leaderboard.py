@@ -888,7 +888,7 @@ def write_leaderboard(
 
         labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
         used = runs[runs["used"]] if not runs.empty else runs
-        details = [k for k in BOARD_AGENT if k != "privileged"]  # privileged: the † says it
+        details = [k for k in BOARD_AGENT if k not in AGENT[:2] + ["privileged"]]  # the label says those
         page = to_html(board, used, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL, file_notes(runs), details)
         (out / "leaderboard.html").write_text(page)
     return csv, md, board
