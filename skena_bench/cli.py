@@ -9,7 +9,7 @@ from collections.abc import Sequence
 
 from skena_bench.errors import InvalidArgument, UserError
 from skena_bench.metrics import format_table
-from skena_bench.options import add_dataclass_options
+from skena_bench.options import add_dataclass_options, from_options
 from skena_bench.sim.renderer import RENDERER_NAMES, renderer_help
 
 EXAMPLES = {
@@ -65,7 +65,7 @@ def _dataset_build(args: argparse.Namespace) -> int:
 
     extra = {"seed": args.seed, "val_episodes": args.val_episodes}
     if args.scene_dir:
-        from skena_bench.dataset.build import imported_scene_files
+        from skena_bench.dataset.scene_sources import imported_scene_files
 
         if args.scenes is not None:
             raise InvalidArgument("--scenes counts procedural scenes; with --scene-dir every imported scene is used")
@@ -143,7 +143,7 @@ def _ls(args: argparse.Namespace) -> int:
 def _eval(args: argparse.Namespace) -> int:
     from skena_bench.eval.runner import EvalConfig, run_eval
 
-    config = EvalConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(EvalConfig)})
+    config = from_options(EvalConfig, args)
     results, path = run_eval(config, progress=not args.quiet)
     agent = results["agent"]
     print(f"\n{agent['name']} {agent['version']}{' (privileged)' if agent['privileged'] else ''} on {results['split']}"
@@ -217,7 +217,7 @@ def _demos_collect(args: argparse.Namespace) -> int:
     from skena_bench.demos.collect import collect_demos
     from skena_bench.demos.config import DemoConfig
 
-    config = DemoConfig(**{f.name: getattr(args, f.name) for f in dataclasses.fields(DemoConfig)})
+    config = from_options(DemoConfig, args)
     done = collect_demos(config, progress=not args.quiet)
     t = done.index["totals"]
     rate = 60 * done.transitions_collected / done.seconds if done.seconds else 0.0
@@ -282,6 +282,9 @@ def _scenes_import(args: argparse.Namespace) -> int:
 
 
 DATA_HELP = "dataset directory (default: the dataset embedded in the package)"
+NOT_EVALUATED = ("sketch_style", "reward", "expert_labels")
+"""Env settings ``skena-bench eval`` does not offer: val splits show their shipped sketches, and no metric reads the
+reward or the expert's labels."""
 
 
 def add_page_options(parser: argparse.ArgumentParser, port: int, images: str) -> None:
@@ -303,7 +306,10 @@ def build_parser() -> argparse.ArgumentParser:
     from skena_bench.eval.config import EvalConfig
 
     add_dataclass_options(
-        e, EvalConfig, renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: tiny)"}
+        e,
+        EvalConfig,
+        skip=NOT_EVALUATED,
+        renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: tiny)"},
     )
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_eval)
@@ -407,13 +413,13 @@ def build_parser() -> argparse.ArgumentParser:
     dmsub = dm.add_subparsers(dest="action", required=True)
     dc = dmsub.add_parser("collect", help="play episodes with the expert and write checksummed shards",
                           epilog=EXAMPLES["demos collect"])  # fmt: skip
-    from skena_bench.demos.config import DemoConfig
+    from skena_bench.demos.config import NOT_COLLECTED, DemoConfig
 
     add_dataclass_options(
         dc,
         DemoConfig,
+        skip=NOT_COLLECTED,
         renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: fast)"},
-        sketch_style={"choices": ["low", "high", "random"]},
     )
     dc.add_argument("--quiet", action="store_true", help="no progress bar")
     dc.set_defaults(func=_demos_collect)

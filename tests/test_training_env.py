@@ -14,16 +14,16 @@ from tests.conftest import make_episode
 
 def test_a_train_episode_whose_sketch_fails_is_replaced_the_same_way_every_time(monkeypatch):
     """Episode 5's sketch always fails: reset(episode_index=5) plays a fixed other episode, counts it, never raises."""
-    import skena_bench.env as env_module
+    import skena_bench.sources as sources
 
-    real = env_module.draw_sketch
+    real = sources.draw_sketch
 
     def failing_for_five(scene, episode, *args, **kwargs):
         if episode.episode_id == "train-00005":
             raise SketchQualityError("start and goal not connected through the sketch's free space")
         return real(scene, episode, *args, **kwargs)
 
-    monkeypatch.setattr(env_module, "draw_sketch", failing_for_five)
+    monkeypatch.setattr(sources, "draw_sketch", failing_for_five)
     played = []
     for _ in range(2):
         env = SkeNaEnv(split="train", renderer="fast", resolution=32, sketch_style="low")

@@ -8,7 +8,6 @@ same files and checksums.
 
 from __future__ import annotations
 
-import functools
 import json
 import multiprocessing as mp
 import os
@@ -37,35 +36,11 @@ from skena_bench.dataset.manifest import (
     SplitEntry,
     dataset_hash,
 )
+from skena_bench.dataset.scene_sources import PROCEDURAL, ImportedScenes, SceneSource
 from skena_bench.errors import InvalidArgument, RunInterrupted, UserError
-from skena_bench.scenes.procedural import GENERATOR_VERSION, cached_apartment
+from skena_bench.scenes.procedural import GENERATOR_VERSION
 from skena_bench.scenes.types import Scene
 from skena_bench.sketch.pipeline import PIPELINE_VERSION, Sketch, SketchQualityError, draw_sketch, stages
-
-SCENES = "scenes"
-"""Folder of a dataset built on imported scenes that holds their scene files."""
-IMPORTED_DATASET_NAME = "sor-imported"
-"""The name of a dataset built on imported scenes (``skena-bench dataset build --scene-dir``)."""
-
-
-def imported_scene_files(scene_dir: str | Path) -> list[Path]:
-    """The scene files of a folder written by ``skena-bench scenes import``, in build order (sorted by name): scene
-    number k of an imported build (its "seed") is the k-th."""
-    files = sorted(Path(scene_dir).glob("*.json.gz"))
-    if not files:
-        raise InvalidArgument(f"--scene-dir {scene_dir} holds no scene files (*.json.gz); make them with "
-                              "`skena-bench scenes import MESH... --out DIR`")  # fmt: skip
-    return files
-
-
-@functools.lru_cache(maxsize=8)
-def _imported_scene(scene_dir: str, number: int) -> Scene:
-    return Scene.load(imported_scene_files(scene_dir)[number])
-
-
-def scene_source(scene_dir: str | None) -> Callable[[int], Scene]:
-    """Scene number (seed) -> scene: the procedural generator, or the imported scenes of ``scene_dir``."""
-    return cached_apartment if scene_dir is None else functools.partial(_imported_scene, str(scene_dir))
 
 
 def make_episode(
@@ -73,7 +48,7 @@ def make_episode(
     group: str,
     index: int,
     counts: Counter | None = None,
-    scene_of: Callable[[int], Scene] = cached_apartment,
+    scene_of: Callable[[int], Scene] = PROCEDURAL.scene,
 ) -> tuple[Episode, dict[str, Sketch]]:
     """Val episode ``index`` of ``group`` and its sketch in each style, redrawn while a sketch fails the checks."""
     scene = scene_of(config.scene_seed(group, index))
@@ -94,17 +69,17 @@ def make_episode(
 
 
 def _val_worker(
-    args: tuple[DatasetConfig, str, int, str | None],
+    args: tuple[DatasetConfig, str, int, SceneSource],
 ) -> tuple[int, dict[str, Any], dict[str, Any], Counter]:
-    config, group, index, scene_dir = args
+    config, group, index, scenes = args
     counts: Counter = Counter()
-    episode, sketches = make_episode(config, group, index, counts, scene_source(scene_dir))
+    episode, sketches = make_episode(config, group, index, counts, scenes.scene)
     return index, episode.to_dict(), {k: _sketch_payload(v) for k, v in sketches.items()}, counts
 
 
-def _train_worker(args: tuple[DatasetConfig, str, int, str | None]) -> dict[str, Any]:
-    config, group, index, scene_dir = args
-    return generate_episode(config, group, index, scene_of=scene_source(scene_dir)).to_dict()
+def _train_worker(args: tuple[DatasetConfig, str, int, SceneSource]) -> dict[str, Any]:
+    config, group, index, scenes = args
+    return generate_episode(config, group, index, scene_of=scenes.scene).to_dict()
 
 
 def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
@@ -121,16 +96,16 @@ def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
     }
 
 
-def _scene_worker(args: tuple[int, str, str | None]) -> tuple[str, SceneEntry]:
-    seed, group, scene_dir = args
-    scene = scene_source(scene_dir)(seed)
+def _scene_worker(args: tuple[int, str, SceneSource]) -> tuple[str, SceneEntry]:
+    seed, group, scenes = args
+    scene = scenes.scene(seed)
     entry = SceneEntry(
         seed=seed,
         group=group,
         content_hash=scene.content_hash(),
         rooms=len(scene.rooms),
         floor_area=round(scene.floor_area, 2),
-        file=None if scene_dir is None else f"{SCENES}/{imported_scene_files(scene_dir)[seed].name}",
+        file=scenes.stored_file(seed),
     )
     return scene.name, entry
 
@@ -215,8 +190,9 @@ def build_dataset(
         raise InvalidArgument(f"--train-episodes {materialise_train}: give 0 or more")
     check_address(address)  # its form; ray_session tries the head
     cfg = config or DatasetConfig()
-    if scene_dir is not None:
-        count = len(imported_scene_files(scene_dir))
+    scenes: SceneSource = PROCEDURAL if scene_dir is None else ImportedScenes(str(scene_dir))
+    count = scenes.count()
+    if count is not None:
         needed = max(max(cfg.seen_scenes), max(cfg.unseen_scenes)) + 1
         if needed > count:
             raise InvalidArgument(f"--scene-dir {scene_dir} holds {count} scene(s); the config numbers {needed}")
@@ -224,13 +200,13 @@ def build_dataset(
     tmp = target.with_name(target.name + PARTIAL)
     try:
         if backend == "local":
-            _build_in(tmp, cfg, materialise_train, workers or 1, progress, None, scene_dir)
+            _build_in(tmp, cfg, materialise_train, workers or 1, progress, None, scenes)
         else:
             with ExitStack() as session:
                 ray = session.enter_context(ray_session(address, workers or os.cpu_count() or 1,
                                                         "dataset build --backend ray"))  # fmt: skip
                 in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
-                _build_in(tmp, cfg, materialise_train, in_flight, progress, ray, scene_dir)
+                _build_in(tmp, cfg, materialise_train, in_flight, progress, ray, scenes)
     except KeyboardInterrupt:
         raise RunInterrupted(f"dataset build interrupted (Ctrl-C): {out} was not touched and nothing of this build "
                              f"is left ({out}{PARTIAL} removed); run the command again to build") from None  # fmt: skip
@@ -368,19 +344,12 @@ def _build(
     workers: int,
     progress: bool,
     ray: ModuleType | None,
-    scene_dir: str | Path | None = None,
+    source: SceneSource,
 ) -> None:
     """Write the whole dataset, its manifest last, into the empty folder ``tmp``."""
     (tmp / "episodes").mkdir()
     counts: Counter = Counter()
-    files: dict[str, str] = {}
-    stored_scenes: str | None = None
-    if scene_dir is not None:  # the scenes travel with the dataset; the workers read the stored copies
-        (tmp / SCENES).mkdir()
-        for path in imported_scene_files(scene_dir):
-            shutil.copyfile(path, tmp / SCENES / path.name)
-            files[f"{SCENES}/{path.name}"] = sha256_file(tmp / SCENES / path.name)
-        stored_scenes = str(tmp / SCENES)
+    stored_scenes, files = source.store_into(tmp)  # what travels with the dataset; the workers read those copies
     episode_files: dict[str, str] = {}
     splits: dict[str, SplitEntry] = {}
     for group in ("val_seen", "val_unseen"):
@@ -424,7 +393,7 @@ def _build(
     # here one by one for a local build (cheap, and the episodes' workers have gone), as tasks on Ray
     scenes = dict(_ordered(scene_tasks, _scene_worker, workers if ray else 1, "scenes", False, ray))
     manifest = Manifest(
-        name=DATASET_NAME if scene_dir is None else IMPORTED_DATASET_NAME,
+        name=source.dataset_name,
         version=DATASET_VERSION,
         task_version=TASK_VERSION,
         scene_generator_version=GENERATOR_VERSION,

@@ -62,6 +62,11 @@ class SceneEntry:
     """An imported scene's file in the dataset (``scenes/<name>.json.gz``, checksummed in ``files``); None (and
     absent from the file) for a procedural scene, which is regenerated from its seed."""
 
+    @property
+    def source(self) -> str:
+        """The kind of source the scene is restored from (a key of ``scene_sources.SCENE_SOURCES``)."""
+        return "procedural" if self.file is None else "imported"
+
 
 @dataclass(frozen=True)
 class Manifest:

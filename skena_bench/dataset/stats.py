@@ -8,7 +8,8 @@ from typing import Any
 
 import numpy as np
 
-from skena_bench.dataset.splits import VAL_SPLITS, split_style
+from skena_bench.core import SketchStyle
+from skena_bench.dataset.splits import VAL_SPLITS, Split
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import InvalidArgument
 from skena_bench.plotting import pyplot, save_figure
@@ -32,7 +33,7 @@ def dataset_stats(dataset: Dataset) -> dict[str, Any]:
             entry["rooms_crossed_mean"] = float(rooms.mean())
             entry["rooms_crossed_max"] = int(rooms.max())
             entry["distinct_scenes"] = len({e.scene_id for e in eps})
-            if split_style(name) is not None:
+            if Split(name).is_val:
                 strokes = np.array([e.info["strokes"] for e in eps])
                 entry["strokes_mean"] = float(strokes.mean())
                 entry["strokes_range"] = [int(strokes.min()), int(strokes.max())]
@@ -90,10 +91,10 @@ def stats_figure(dataset: Dataset, out: str | Path) -> Path:
         plt.close(fig)
         raise InvalidArgument(f"--figure {out} {problem}")
     for name in VAL_SPLITS:
-        eps = dataset.split(name).episodes
-        if name.endswith("_low"):
-            axes[0].hist([e.geodesic_distance for e in eps], bins=np.arange(5, 31, 1), alpha=0.5, label=name[:-4])
-            axes[1].hist([len(set(e.rooms)) for e in eps], bins=np.arange(1.5, 9.5, 1), alpha=0.5, label=name[:-4])
+        eps, split = dataset.split(name).episodes, Split(name)
+        if split.style is SketchStyle.LOW:  # both styles share the episodes: their distances and rooms once
+            axes[0].hist([e.geodesic_distance for e in eps], bins=np.arange(5, 31, 1), alpha=0.5, label=split.group)
+            axes[1].hist([len(set(e.rooms)) for e in eps], bins=np.arange(1.5, 9.5, 1), alpha=0.5, label=split.group)
         axes[2].hist([e.info["strokes"] for e in eps], bins=30, alpha=0.5, label=name)
     axes[0].set_xlabel("geodesic start-goal distance d0 (m)")
     axes[1].set_xlabel("rooms crossed by the shortest path")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -26,9 +25,9 @@ from skena_bench.dataset.manifest import (
     Manifest,
     dataset_hash,
 )
-from skena_bench.dataset.splits import SPLITS, check_split, episode_group, split_style
+from skena_bench.dataset.scene_sources import SCENE_SOURCES
+from skena_bench.dataset.splits import SPLITS, Split
 from skena_bench.nav.geodesic import GeodesicCache
-from skena_bench.scenes.procedural import generate_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.world import World
 
@@ -67,15 +66,15 @@ class SplitView:
     @cached_property
     def episodes(self) -> list[Episode]:
         """The split's episodes, in order (train: the materialised list, if built)."""
-        group = episode_group(self.name)
-        entry = self.dataset.manifest.episode_files.get(group)
+        split = Split(self.name)
+        entry = self.dataset.manifest.episode_files.get(split.group)
         if entry is None:
             raise DatasetError(
                 f"split {self.name!r} is not materialised in {self.dataset.root}; "
                 "run `skena-bench dataset build --train-episodes N --out DIR` and pass that directory"
             )
         path = self.dataset.root / entry
-        style = split_style(self.name)
+        style = split.style
         episodes = []
         try:
             for d in json.loads(path.read_text()):
@@ -144,7 +143,7 @@ class Dataset:
 
     def split(self, name: str) -> SplitView:
         """One split by name."""
-        check_split(name)
+        name = Split(name).value
         if name not in self.manifest.splits:
             raise DatasetError(f"split {name!r} is not in the dataset at {self.root}")
         if name not in self._views:
@@ -196,7 +195,8 @@ class Dataset:
         return world
 
     def scene(self, scene_id: str) -> Scene:
-        """A scene of the dataset, regenerated from its seed and checked against the shipped hash.
+        """A scene of the dataset, restored by the source its manifest entry names (``SCENE_SOURCES``: regenerated
+        from its seed, or read from the dataset's copy) and checked against the shipped hash.
 
         Regenerated scenes are kept in an on-disk cache (``$SKENA_BENCH_CACHE``, default
         ``~/.cache/skena-bench``) so worker processes load them instead of generating each again;
@@ -207,27 +207,7 @@ class Dataset:
             entry = self.manifest.scenes.get(scene_id)
             if entry is None:
                 raise DatasetError(f"scene {scene_id!r} is not part of {self.version}")
-            if entry.file is not None:
-                path = self.root / entry.file
-                if not path.is_file():
-                    raise DatasetError(f"scene file {path} is missing; restore it or rebuild the dataset")
-                scene = Scene.load(path)
-                if scene.content_hash() != entry.content_hash:
-                    raise DatasetError(
-                        f"scene file {path} has hash {scene.content_hash()[:12]}..., the dataset "
-                        f"expects {entry.content_hash[:12]}...: restore it or rebuild the dataset"
-                    )
-                self._scenes[scene_id] = scene
-                return scene
-            scene = _cached_scene(entry.content_hash) or generate_apartment(entry.seed)
-            if scene.content_hash() != entry.content_hash:
-                raise DatasetError(
-                    f"scene {scene_id} regenerated with hash {scene.content_hash()[:12]}..., the dataset "
-                    f"expects {entry.content_hash[:12]}...: this skena-bench's scene generator differs from "
-                    "the one that built the dataset"
-                )
-            _cache_scene(scene)
-            self._scenes[scene_id] = scene
+            self._scenes[scene_id] = SCENE_SOURCES[entry.source]().restore(self.root, scene_id, entry)
         return self._scenes[scene_id]
 
     def _scene_of_seed(self, seed: int) -> Scene:
@@ -248,9 +228,10 @@ class Dataset:
         except ValueError as err:
             raise DatasetError(str(err)) from None
         files = self.manifest.files
-        episode_file = self.manifest.episode_files.get(episode_group(name))
+        split = Split(name)
+        episode_file = self.manifest.episode_files.get(split.group)
         rels = [episode_file] if episode_file is not None else []
-        if split_style(name) is not None:
+        if split.is_val:
             rels += [rel for rel in files if rel.startswith(f"sketches/{name}/")]
         h = hashlib.sha256()
         modified = []
@@ -307,7 +288,7 @@ class Dataset:
         episodes: list[Episode] = []
         groups = set()
         for name in self.split_names():
-            group = episode_group(name)
+            group = Split(name).group
             if group in self.manifest.episode_files and group not in groups:
                 groups.add(group)
                 episodes += self.split(name).episodes
@@ -333,7 +314,7 @@ class Dataset:
                 problems.update((i, f"scene {scene_id!r} is not part of {self.version}") for i in indices)
                 bar.update(len(indices))
                 continue
-            unseen = [(episodes[i].split or "").startswith("val_unseen") for i in indices]
+            unseen = [episodes[i].split is not None and Split(episodes[i].split).unseen for i in indices]
             found = scene_episode_problems(self.scene(scene_id), [episodes[i] for i in indices], constraints, task)
             for i, is_unseen, problem in zip(indices, unseen, found):
                 if is_unseen != (entry.group == "unseen"):
@@ -343,31 +324,3 @@ class Dataset:
             bar.update(len(indices))
         bar.close()
         return [f"{episodes[i].episode_id}: {problems[i]}" for i in sorted(problems)]
-
-
-def scene_cache_dir() -> Path:
-    """Where regenerated scenes are cached."""
-    return Path(os.environ.get("SKENA_BENCH_CACHE", Path.home() / ".cache" / "skena-bench")) / "scenes"
-
-
-def _cached_scene(content_hash: str) -> Scene | None:
-    path = scene_cache_dir() / f"{content_hash}.json.gz"
-    try:
-        scene = Scene.load(path)
-    except (OSError, ValueError, KeyError, EOFError):
-        return None
-    return scene if scene.content_hash() == content_hash else None
-
-
-def _cache_scene(scene: Scene) -> None:
-    directory = scene_cache_dir()
-    path = directory / f"{scene.content_hash()}.json.gz"
-    if path.exists():
-        return
-    tmp = directory / f".{scene.content_hash()}.{os.getpid()}.tmp.gz"  # per process, then an atomic rename
-    try:
-        directory.mkdir(parents=True, exist_ok=True)
-        scene.save(tmp)
-        os.replace(tmp, path)
-    except OSError:
-        pass  # a read-only home only costs regeneration time

@@ -154,20 +154,11 @@ def _close_env() -> None:
 
 def _env_for(config: DemoConfig) -> SkeNaEnv:
     """This process's env for ``config``, built once and kept for the next shards."""
-    key = (config.split, config.renderer, config.rgb, config.resolution, config.sketch_size, config.sketch_style,
-           config.data)  # fmt: skip
-    if _PROCESS["env_key"] != key:
+    spec = config.env_spec()
+    if _PROCESS["env_key"] != spec:
         _close_env()
-        _PROCESS["env"] = SkeNaEnv(
-            split=config.split,
-            renderer=config.renderer,
-            rgb=config.rgb,
-            resolution=config.resolution,
-            sketch_size=config.sketch_size,
-            sketch_style=config.sketch_style,
-            data=config.data,
-        )
-        _PROCESS["env_key"] = key
+        _PROCESS["env"] = SkeNaEnv(env_spec=spec)
+        _PROCESS["env_key"] = spec
     return _PROCESS["env"]
 
 

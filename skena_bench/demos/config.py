@@ -6,20 +6,23 @@ from dataclasses import dataclass
 from typing import Any
 
 from skena_bench.config import TASK_VERSION
-from skena_bench.dataset.splits import check_split
+from skena_bench.dataset.splits import Split
+from skena_bench.env_spec import EnvSpec, SettingError
 from skena_bench.errors import InvalidArgument
-from skena_bench.sim.renderer import RENDERERS, renderer_class
 
-SKETCH_STYLES = ("low", "high", "random")
+NOT_COLLECTED = ("sketch_shuffle", "user_sketches", "reward", "expert_labels")
+"""Env settings a collection does not take: the shards record the shipped or drawn sketch and the expert's own
+actions, and no reward."""
 
 
-@dataclass(frozen=True)
-class DemoConfig:
-    """Everything that defines a collection of expert demonstrations."""
+@dataclass(frozen=True, kw_only=True)
+class DemoConfig(EnvSpec):
+    """Everything that defines a collection of expert demonstrations: the env's settings (inherited from
+    ``EnvSpec``, with a collection's defaults: the train split, the fast renderer at 64 pixels) and the collection's."""
 
     out: str
     """Directory of the collection (index.json and one shard-NNNNN folder per shard)."""
-    split: str = "train"
+    split: Split = Split.TRAIN
     """Split whose episodes are played (train: generated on demand)."""
     episodes: int | None = None
     """Collect the split's first N episodes (None: all)."""
@@ -32,36 +35,35 @@ class DemoConfig:
     resolution: int = 64
     """Depth camera resolution (square)."""
     renderer: str = "fast"
-    """Depth renderer: fast (column ray caster), tiny (PyBullet CPU, the reference), egl (PyBullet GPU)."""
     rgb: bool = False
     """Also store the RGB camera; needs a renderer that draws RGB, i.e. tiny or egl, not fast."""
     sketch_size: int = 256
     """Side of the stored sketch image, pixels."""
-    sketch_style: str = "random"
-    """Style of sketches drawn on the fly (train): low, high or random (either, from the episode's seed)."""
-    data: str | None = None
-    """Dataset directory (default: the embedded one)."""
     resume: bool = False
     """Continue a killed collection in ``out``: check its finished shards, collect the rest."""
     overwrite: bool = False
     """Replace a collection already in ``out``."""
 
+    def __post_init__(self) -> None:
+        try:
+            super().__post_init__()
+        except SettingError as exc:  # the same check, said in the words of the command line
+            raise InvalidArgument(exc.option_message) from None
+        if self.split is None:
+            raise InvalidArgument("a collection needs --split; give train or a val split")
+        for name in NOT_COLLECTED:
+            if getattr(self, name) != getattr(EnvSpec(), name):
+                raise InvalidArgument(f"{name}={getattr(self, name)!r}: a collection of demonstrations does not "
+                                      "take it; leave it out")  # fmt: skip
+
     def check(self) -> None:
-        """InvalidArgument for a setting no collection could use, before anything is read or written."""
-        check_split(self.split)
-        renderer_class(self.renderer)
-        if self.rgb and not renderer_class(self.renderer).supports_rgb:
-            with_rgb = " or ".join(name for name in RENDERERS if renderer_class(name).supports_rgb)
-            raise InvalidArgument(
-                f"--renderer {self.renderer} renders depth only; with --rgb use --renderer {with_rgb}"
-            )
-        for name in ("shard_episodes", "workers", "resolution", "sketch_size"):
+        """InvalidArgument for a collection setting no collection could use, before anything is read or written
+        (the env's settings were checked when the config was made)."""
+        for name in ("shard_episodes", "workers"):
             if getattr(self, name) < 1:
                 raise InvalidArgument(f"--{name.replace('_', '-')} {getattr(self, name)}; give a positive number")
         if self.seed < 0:
             raise InvalidArgument(f"--seed {self.seed}; give a non-negative seed")
-        if self.sketch_style not in SKETCH_STYLES:
-            raise InvalidArgument(f"--sketch-style {self.sketch_style!r}; choose {', '.join(SKETCH_STYLES)}")
         if self.resume and self.overwrite:
             raise InvalidArgument("--resume and --overwrite exclude each other; pick one")
 
@@ -72,7 +74,7 @@ class DemoConfig:
         the option existed: a collection whose settings lack the key has no RGB.
         """
         settings = {
-            "split": self.split,
+            "split": self.split.value,
             "episodes": episodes,
             "shard_episodes": self.shard_episodes,
             "seed": self.seed,

@@ -254,16 +254,7 @@ def play_quota(
     Stops early when ``parent`` (a pid) is no longer this process's parent, or after an error with
     ``config.fail_fast``. Errors outside an episode (the env or the agent cannot be built) propagate.
     """
-    env = SkeNaEnv(
-        split=config.split,
-        renderer=config.renderer,
-        resolution=config.task().camera.width,
-        sketch_size=config.task().sketch_size,
-        rgb=config.task().rgb,
-        data=config.data,
-        sketch_shuffle=config.sketch_shuffle,
-        user_sketches=config.user_sketches,
-    )
+    env = SkeNaEnv(env_spec=config.env_spec())
     agent = None
     try:
         recorder = None

@@ -300,7 +300,7 @@ class _RunFacts:
         return ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
-            task=TaskBlock(version=TASK_VERSION, config=config.task().to_dict()),
+            task=TaskBlock(version=TASK_VERSION, config=config.task_config().to_dict()),
             dataset=DatasetBlock(
                 name=dataset.manifest.name,
                 version=dataset.version,

@@ -20,12 +20,10 @@ from __future__ import annotations
 import importlib
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import Any, Protocol
 
 from skena_bench.errors import InvalidArgument, did_you_mean
-
-if TYPE_CHECKING:
-    from skena_bench.eval.config import EvalConfig
+from skena_bench.eval.config import EvalConfig
 
 BACKENDS: dict[str, str] = {
     "local": "skena_bench.eval.backends.local:LocalBackend",
