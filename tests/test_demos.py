@@ -228,7 +228,10 @@ def collected_rgb(tmp_path_factory) -> Path:
 def test_rgb_needs_a_renderer_that_draws_it(tmp_path, capsys):
     out = tmp_path / "fast-rgb"
     assert main(["demos", "collect", *RGB_SETTINGS, "--renderer", "fast", "--rgb", "--out", str(out), "--quiet"]) == 2
-    assert "--renderer fast renders depth only; with --rgb use --renderer tiny or egl" in capsys.readouterr().err
+    assert (
+        "--rgb with --renderer fast: that renderer draws depth only; choose a renderer that draws RGB (tiny or egl"
+        in (capsys.readouterr().err)
+    )
     assert not out.exists()
 
 

@@ -17,7 +17,7 @@ LAYERS = [
     {"nav", "sim"},
     {"sketch"},
     {"dataset"},
-    {"dataset.build", "env", "env_spec", "sources", "agents", "vector", "sb3"},
+    {"dataset.build", "env", "env_spec", "sources", "worlds", "agents", "vector", "sb3"},
     {"eval", "demos"},
     {"bench", "cli", "web"},
 ]

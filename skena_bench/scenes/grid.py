@@ -3,10 +3,10 @@
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Hashable
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import cv2
 import numpy as np
@@ -14,14 +14,35 @@ from scipy import ndimage
 
 from skena_bench.config import TaskConfig
 
-if TYPE_CHECKING:  # the grid is computed from a Scene, and Scene.navigability calls this module
-    from skena_bench.scenes.types import Scene
-
 _TASK = TaskConfig()
 
 T = TypeVar("T")
 FLOOR_CLEARANCE = 0.02
 """Geometry lying entirely below this height (floor tiles, rugs) does not block the agent."""
+
+
+class SceneGeometry(Protocol):
+    """What a grid is rasterised from: a ``scenes.types.Scene``, as this module reads it (it does not import the
+    type, whose ``navigability`` calls this module)."""
+
+    @property
+    def walls(self) -> Sequence[Any]:
+        """Boxes (``x0, y0, z0, x1, y1, z1``)."""
+
+    @property
+    def obstacles(self) -> Sequence[Any]:
+        """Boxes, as ``walls``."""
+
+    @property
+    def meshes(self) -> Sequence[Any]:
+        """Triangle meshes (``vertices``, ``faces``)."""
+
+    @property
+    def rooms(self) -> Sequence[Any]:
+        """Rooms (``id``, ``polygon``)."""
+
+    def bounds(self) -> tuple[float, float, float, float]:
+        """(xmin, ymin, xmax, ymax) of the geometry."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,7 +133,7 @@ def _to_pixels(points: np.ndarray, x0: float, y0: float, cell: float) -> np.ndar
     return np.round(px * 16).astype(np.int32)
 
 
-def occupancy_slice(scene: Scene, cell: float, z_low: float, z_high: float, margin: float = 0.5):
+def occupancy_slice(scene: SceneGeometry, cell: float, z_low: float, z_high: float, margin: float = 0.5):
     """Occupancy of the horizontal slab ``z_low..z_high``: (occupied, inside_rooms, x0, y0).
 
     ``occupied`` marks every cell whose footprint overlaps geometry in the slab; boxes
@@ -210,7 +231,7 @@ def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: f
     canvas |= fine.reshape(canvas.shape[0], k, canvas.shape[1], k).any(axis=(1, 3)).astype(np.uint8)
 
 
-def room_id_raster(scene: Scene, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
+def room_id_raster(scene: SceneGeometry, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
     """int16 raster of room ids (-1 outside every room)."""
     ids = np.full(shape, -1, dtype=np.int16)
     for room in scene.rooms:
@@ -221,7 +242,7 @@ def room_id_raster(scene: Scene, shape: tuple[int, int], x0: float, y0: float, c
 
 
 def navigability_grid(
-    scene: Scene,
+    scene: SceneGeometry,
     radius: float = _TASK.agent_radius,
     cell: float = _TASK.grid_cell,
     height: float = _TASK.agent_height,
