@@ -18,7 +18,6 @@ from typing import Any, Literal
 
 import gymnasium as gym
 
-from skena_bench.dataset.splits import VAL_SPLITS
 from skena_bench.env import SkeNaEnv
 
 LEARNING_STACK = ("stable_baselines3", "torch")
@@ -62,7 +61,7 @@ class SubEnvResets(gym.Wrapper):
         self.index, self.count = index, count
         self._first_seed = None if seed is None else seed + index
         base = env.unwrapped
-        on_val_split = isinstance(base, SkeNaEnv) and base.split in VAL_SPLITS
+        on_val_split = isinstance(base, SkeNaEnv) and base.split is not None and base.split.is_val
         self._split_size = len(base.dataset.split(base.split)) if on_val_split else None
         self._next = index
 
@@ -141,10 +140,11 @@ def make_vec_env(
     process) or ``SubprocVecEnv`` (``sb3``, one subprocess per env; both need ``pip install "skena-bench[baselines]"``).
 
     Each env is ``env_fn()`` (a callable without arguments; lambdas and closures are fine, they travel by
-    cloudpickle) or else ``SkeNaEnv(**env_kwargs)``. Then, in this order: ``SubEnvResets`` (its seed and, on a val
-    split, its slice of the split's episodes: env i of n plays episodes i, i + n, i + 2n, ...); for the SB3 backends
-    SB3's ``Monitor``, right on the env as in SB3's own ``make_vec_env``, so that SB3 logs ``ep_rew_mean`` and
-    ``ep_len_mean`` of the env's own reward; then each of ``wrappers`` (callables taking an env and returning one).
+    cloudpickle) or else ``SkeNaEnv(**env_kwargs)`` (``env_spec=EnvSpec(...)``, or the settings of one). Then, in
+    this order: ``SubEnvResets`` (its seed and, on a val split, its slice of the split's episodes: env i of n plays
+    episodes i, i + n, i + 2n, ...); for the SB3 backends SB3's ``Monitor``, right on the env as in SB3's own
+    ``make_vec_env``, so that SB3 logs ``ep_rew_mean`` and ``ep_len_mean`` of the env's own reward; then each of
+    ``wrappers`` (callables taking an env and returning one).
 
     ``seed``: env i's first reset is seeded with ``seed + i``; ``vec.reset(seed=s)`` (gymnasium) or ``vec.seed(s)``
     (SB3) does the same at any later reset. Without it every env draws its own entropy.

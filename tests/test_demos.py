@@ -230,7 +230,7 @@ def test_rgb_needs_a_renderer_that_draws_it(tmp_path, capsys):
     assert main(["demos", "collect", *RGB_SETTINGS, "--renderer", "fast", "--rgb", "--out", str(out), "--quiet"]) == 2
     assert (
         "--rgb with --renderer fast: that renderer draws depth only; choose a renderer that draws RGB (tiny or egl"
-        in (capsys.readouterr().err)
+        in capsys.readouterr().err
     )
     assert not out.exists()
 
