@@ -15,7 +15,7 @@ from skena_bench.dataset.scene_sources import PROCEDURAL, SCENE_SOURCES
 from skena_bench.dataset.splits import SPLITS, VAL_SPLITS, Split
 from skena_bench.demos.config import DemoConfig
 from skena_bench.env import SkeNaEnv
-from skena_bench.env_spec import EnvSpec, SettingError
+from skena_bench.env_spec import EnvSpec, RewardConfig, SettingError
 from skena_bench.errors import InvalidArgument, RunError
 from skena_bench.eval.config import EvalConfig
 from skena_bench.options import add_dataclass_options, field_docs, from_options
@@ -118,6 +118,32 @@ def test_command_line_options_come_from_the_fields_inherited_and_declared():
     assert (config.split, config.sketch_style, config.rgb, config.expert_labels) == ("val_seen_low", "low", True, False)
     with pytest.raises(SystemExit):
         parser.parse_args(["--out", "x", "--sketch-style", "medium"])
+
+
+@dataclasses.dataclass(frozen=True, kw_only=True)
+class TrainerArgs(EnvSpec):
+    """A trainer's arguments as they derive from EnvSpec: the env's settings with a trainer's defaults, then its own."""
+
+    out: str
+    """Run directory."""
+    split: Split | None = Split.TRAIN
+    renderer: str = "fast"
+    reward: str | RewardConfig | None = "paper"
+    expert_labels: bool = True
+    seed: int = 0
+    """Seed of every generator."""
+
+
+def test_a_trainers_args_derive_from_the_spec_with_their_own_defaults():
+    parser = argparse.ArgumentParser()
+    add_dataclass_options(parser, TrainerArgs, skip=("sketch_shuffle", "user_sketches"))
+    args = TrainerArgs(**vars(parser.parse_args(["--out", "run", "--seed", "3", "--sketch-style", "high"])))
+    assert (args.split, args.renderer, args.reward, args.expert_labels) == ("train", "fast", "paper", True)
+    assert args.seed == 3
+    spec = args.env_spec(resolution=64, sketch_size=128)  # the model's sizes
+    assert spec == EnvSpec(split="train", renderer="fast", reward="paper", expert_labels=True, sketch_style="high",
+                           resolution=64, sketch_size=128)  # fmt: skip
+    assert spec.reward_config == RewardConfig.paper()
 
 
 def test_each_spec_picks_its_source_from_the_table():
