@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -245,4 +246,4 @@ def _pixels(value: Any, pair: bool = False) -> bool:
     """Whether ``value`` is a whole number of pixels (at least 1), or with ``pair`` also a pair of them."""
     if pair and isinstance(value, tuple):
         return len(value) == 2 and all(_pixels(v) for v in value)
-    return isinstance(value, int) and not isinstance(value, bool) and value >= 1
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= 1
