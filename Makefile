@@ -1,12 +1,16 @@
 # The two commands of the README: `make demo` (the main job) and `make test`.
 # Each makes its own virtual environment and installs what it needs.
+# `make test-fast` is the edit loop: every test but the tiers slow, train, ray and browser (tests/conftest.py TIERS).
+# PYTEST_ARGS goes to pytest in both, e.g. `make test PYTEST_ARGS=--durations=25` (as .ci/run does).
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
 # A CPU build of torch; a bare `torch` requirement would pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
+PYTEST_ARGS ?=
+FAST_TIER := not slow and not train and not ray and not browser
 
-.PHONY: demo test lint bench clean browser
+.PHONY: demo test test-fast lint bench clean browser
 
 $(BIN)/skena-bench: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -18,7 +22,10 @@ demo: $(BIN)/skena-bench
 	$(BIN)/skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --out runs/demo.json --overwrite
 
 test: $(BIN)/skena-bench browser
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+
+test-fast: $(BIN)/skena-bench
+	$(BIN)/python -m pytest -q -m "$(FAST_TIER)" $(PYTEST_ARGS)
 
 # The browser tests drive Debian's Chromium through playwright (playwright's own browser download is not used).
 # Installed here when missing and this is a root shell with apt-get; otherwise those tests say why they skip.

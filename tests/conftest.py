@@ -1,7 +1,13 @@
-"""Tiny scenes built in the tests themselves, so no test ever waits for or skips on data."""
+"""Tiny scenes built in the tests themselves, so no test ever waits for or skips on data; and the tiers tests run in.
+
+Tiers are pytest markers given here, by test file or test, so the test files stay free of them: ``make test`` runs
+every tier, ``make test-fast`` (``-m "not slow and not train and not ray and not browser"``) the rest, for the edit
+loop. ``TIERS`` is the one place to move a test between them.
+"""
 
 from __future__ import annotations
 
+import ast
 import os
 import shutil
 import socket
@@ -21,6 +27,81 @@ os.environ["SKENA_BENCH_CACHE"] = SCENE_CACHE
 
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     shutil.rmtree(SCENE_CACHE, ignore_errors=True)
+
+
+TIERS: dict[str, set[str]] = {
+    "train": {"test_skenavigator.py", "test_flodiff.py", "test_sb3.py::test_ppo_learns_saves_loads_and_predicts"},
+    "ray": {"test_ray_backend.py"},
+    "browser": {"test_browser.py"},
+    "slow": {
+        "test_agent_isolation.py::test_warm_up_is_timed_as_start_up_not_as_the_first_step",
+        "test_demos.py::test_two_collections_are_byte_identical_whatever_the_workers",
+        "test_draw.py::test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings",
+        "test_embree_render.py::test_bench_times_the_renderers_on_a_subdivided_mesh_scene",
+        "test_expert.py::test_expert_solves_sampled_episodes",
+        "test_expert.py::test_random_policy_almost_never_succeeds",
+        "test_leaderboard_claims.py::test_reproduce_marks_a_tampered_row_and_verifies_a_true_one",
+        "test_play.py::test_a_killed_play_server_loses_no_finished_episode_and_resume_plays_the_rest",
+        "test_runner.py::test_agent_errors_are_recorded_and_the_run_goes_on",
+        "test_runner.py::test_killed_run_resumes_without_losing_episodes",
+        "test_runner.py::test_oracle_and_random_baselines",
+        "test_runner.py::test_plugin_package_is_found_by_name_and_evaluated",
+        "test_runner.py::test_same_aggregates_for_one_and_two_workers_and_reruns",
+        "test_runner_hardening.py::test_a_second_run_on_the_same_output_is_refused_while_the_first_runs",
+        "test_runner_hardening.py::test_an_agent_that_kills_its_process_is_recorded_with_the_episode_and_the_run_goes_on",
+        "test_runner_hardening.py::test_empty_and_warm_scene_cache_give_byte_identical_records",
+        "test_runner_hardening.py::test_killing_the_runner_stops_its_workers_and_keeps_what_they_finished",
+        "test_runner_hardening.py::test_modified_data_is_refused_or_marked_not_comparable",
+        "test_runner_hardening.py::test_resume_repairs_a_line_cut_by_a_kill",
+        "test_runner_hardening.py::test_step_timeout_records_a_timeout_and_the_run_goes_on",
+        # the two tests of one module fixture (a dataset built on imported scenes): marking one would not save it
+        "test_scene_import.py::test_a_dataset_builds_on_imported_scenes_and_the_oracle_solves_its_episodes",
+        "test_scene_import.py::test_a_changed_scene_file_and_a_folder_of_one_scene_are_refused",
+        "test_sketch.py::test_a_huge_scan_is_imported_in_bounded_memory",
+        "test_sketch_shuffle.py::test_an_eval_run_records_the_control_and_the_oracle_scores_the_same",
+        "test_sketch_shuffle.py::test_resume_never_mixes_shuffled_and_normal_episodes",
+        "test_training_env.py::test_random_play_over_the_train_split_never_raises",
+        "test_vector.py::test_vector_envs[async]",
+        "test_vector.py::test_vector_envs[sb3]",
+        "test_world.py::test_random_walk_never_enters_an_obstacle",
+    },
+}
+"""Marker -> the test files (``test_x.py``) and tests (``test_x.py::test_name``, every parameter of it, or
+``test_x.py::test_name[param]``, one) it marks. ``train``: runs a trainer; ``ray``: starts Ray; ``browser``: drives
+Chromium; ``slow``: the other tests that take more than about 5 s on the 2-core CI machine, so that the rest run in
+under 3 minutes there (``make test PYTEST_ARGS=--durations=40`` lists them)."""
+
+
+def _stale_tiers() -> list[str]:
+    """The entries of ``TIERS`` that name no test file or no test function of it (a test renamed or removed; of
+    ``test_name[param]`` the function is checked)."""
+    here = os.path.dirname(__file__)
+    stale = []
+    for marker, keys in TIERS.items():
+        for key in sorted(keys):
+            file, _, test = key.partition("::")
+            test = test.partition("[")[0]
+            path = os.path.join(here, file)
+            if not os.path.isfile(path):
+                stale.append(f"{marker}: {key} (no such file)")
+                continue
+            if test:
+                with open(path, encoding="utf-8") as f:
+                    tree = ast.parse(f.read())
+                if test not in {n.name for n in ast.walk(tree) if isinstance(n, ast.FunctionDef)}:
+                    stale.append(f"{marker}: {key} (no such test)")
+    return stale
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    stale = _stale_tiers()
+    if stale:
+        raise pytest.UsageError("tests/conftest.py TIERS names tests that do not exist: " + "; ".join(stale))
+    for item in items:
+        file, function = item.path.name, getattr(item, "originalname", item.name)
+        for marker, keys in TIERS.items():
+            if {file, f"{file}::{function}", f"{file}::{item.name}"} & keys:
+                item.add_marker(marker)
 
 
 def free_port() -> int:
