@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+import warnings
 from collections.abc import Sequence
 
-from skena_bench.errors import InvalidArgument, UserError
+from skena_bench.errors import InvalidArgument, RunInterrupted, UserError
 from skena_bench.metrics import format_table
 from skena_bench.options import add_dataclass_options, from_options
 from skena_bench.sim.renderer import RENDERER_NAMES, renderer_help
@@ -16,7 +17,8 @@ EXAMPLES = {
     "eval": "example: skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --workers 2 "
     "(on a Ray cluster: --backend ray --address auto --workers 64)",
     "validate": "example: skena-bench validate results/oracle_val_unseen_high.json",
-    "leaderboard": "example: skena-bench leaderboard leaderboard/results --out leaderboard",
+    "leaderboard": "example: skena-bench leaderboard leaderboard/results my-results/ --out runs/leaderboard --html "
+    "(the committed board is rebuilt with --out leaderboard)",
     "ls agents": "example: skena-bench ls agents",
     "bench": "example: skena-bench bench --steps 300 --renderers tiny fast",
     "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2 "
@@ -174,10 +176,14 @@ def _leaderboard(args: argparse.Namespace) -> int:
         raise InvalidArgument(f"--reproduce {args.reproduce}: give a number of episodes, 0 or more (0: no replay)")
 
     try:
-        csv, md, board = write_leaderboard(args.paths, args.out, html_page=args.html, data_dirs=args.data or (),
-                                           reproduce=args.reproduce)  # fmt: skip
+        with warnings.catch_warnings(record=True) as notes:  # a skipped file is a note for the user, not a warning
+            warnings.simplefilter("always")
+            csv, md, board = write_leaderboard(args.paths, args.out, html_page=args.html, data_dirs=args.data or (),
+                                               reproduce=args.reproduce)  # fmt: skip
     except OSError as exc:  # a missing input or an unwritable --out
         raise UserError(f"{exc.filename or args.out}: {exc.strerror or exc}") from None
+    for note in notes:
+        print(f"skena-bench leaderboard: note: {note.message}", file=sys.stderr)
     print(md.read_text())
     page = f" and {md.with_suffix('.html')}" if args.html else ""
     print(f"wrote {csv}, {md}{page} ({len(board)} rows)")
@@ -321,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
     lb = sub.add_parser("leaderboard", help="results files to leaderboard.csv and leaderboard.md",
                         epilog=EXAMPLES["leaderboard"])  # fmt: skip
     lb.add_argument("paths", nargs="*", default=["leaderboard/results"], help="results files or directories")
-    lb.add_argument("--out", default="leaderboard", help="directory for leaderboard.csv and leaderboard.md")
+    lb.add_argument("--out", default="runs/leaderboard", help="directory for leaderboard.csv and leaderboard.md "
+                    "(default runs/leaderboard; the committed board lives in leaderboard/)")  # fmt: skip
     lb.add_argument("--html", action="store_true", help="also write leaderboard.html: a self-contained page with "
                     "sortable tables, SR/SPL bars with 95 %% intervals and SR against geodesic distance")  # fmt: skip
     lb.add_argument(
@@ -466,9 +473,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args.func(args))
+    except RunInterrupted as exc:  # Ctrl-C is no error: say what was kept and how to go on
+        print(f"skena-bench {args.command}: {exc}", file=sys.stderr)
+        return exc.exit_code
     except UserError as exc:  # anything else is a bug, and keeps its traceback
         print(f"skena-bench {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
+    except KeyboardInterrupt:
+        print(f"skena-bench {args.command}: interrupted", file=sys.stderr)
+        return RunInterrupted.exit_code
 
 
 if __name__ == "__main__":

@@ -165,3 +165,20 @@ def test_sketch_import_via_cli(tmp_path, capsys):
     env = SkeNaEnv(split="val_seen_high", resolution=32, user_sketches=str(store))
     obs, _ = env.reset()
     assert obs["sketch_start"] == pytest.approx([80 / 400, (220 + 50) / 400], abs=0.01)  # padded to a square
+
+
+def test_ctrl_c_is_said_without_error_and_exits_130(monkeypatch, capsys):
+    import skena_bench.cli as cli
+    from skena_bench.errors import RunInterrupted
+
+    def interrupted(args):
+        raise RunInterrupted("interrupted; 3 finished episodes are kept in r.json.partial.jsonl; rerun with --resume")
+
+    def pressed(args):
+        raise KeyboardInterrupt
+
+    for func in (interrupted, pressed):
+        monkeypatch.setattr(cli, "_validate", func)
+        assert cli.main(["validate", "x.json"]) == 130
+        err = capsys.readouterr().err
+        assert err.startswith("skena-bench validate: interrupted") and "error" not in err and "Traceback" not in err

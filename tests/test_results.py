@@ -556,9 +556,12 @@ def test_runs_table_recomputes_from_the_records(tmp_path, small):
 
 def test_cli_leaderboard_over_an_empty_results_file(tmp_path, capsys):
     write(tmp_path / "runs", "empty.json", "{}")
-    with pytest.warns(UserWarning, match="empty.json: no schema_version"):
-        assert main(["leaderboard", str(tmp_path / "runs"), "--out", str(tmp_path / "lb")]) == 0
-    assert "No results yet." in capsys.readouterr().out
+    assert main(["leaderboard", str(tmp_path / "runs"), "--out", str(tmp_path / "lb")]) == 0
+    out, err = capsys.readouterr()
+    assert "No results yet." in out
+    # the skipped file is a note in one line, not a UserWarning with its source line
+    assert re.search(r"skena-bench leaderboard: note: skipping \S*empty.json: no schema_version", err)
+    assert "UserWarning" not in err
 
 
 def test_the_html_leaderboard_holds_every_row_escaped_with_its_charts(tmp_path, embedded, split_episodes):
