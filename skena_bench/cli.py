@@ -277,8 +277,8 @@ def _play(args: argparse.Namespace) -> int:
 
 
 def _scenes_import(args: argparse.Namespace) -> int:
-    from skena_bench.dataset.import_config import ImportOptions
-    from skena_bench.dataset.scene_import import import_scenes
+    from skena_bench.scenes.import_config import ImportOptions
+    from skena_bench.scenes.scene_import import import_scenes
 
     options = ImportOptions(**{f.name: getattr(args, f.name) for f in dataclasses.fields(ImportOptions)})
     written = import_scenes(args.paths, args.out, options)
@@ -459,7 +459,7 @@ def build_parser() -> argparse.ArgumentParser:
     scsub = sc.add_subparsers(dest="action", required=True)
     si = scsub.add_parser("import", help="import .glb/.gltf/.obj/.ply files (or folders of them), one scene per floor",
                           epilog=EXAMPLES["scenes import"])  # fmt: skip
-    from skena_bench.dataset.import_config import ImportOptions
+    from skena_bench.scenes.import_config import ImportOptions
 
     si.add_argument("paths", nargs="+", help="mesh files, or folders holding them")
     si.add_argument("--out", required=True, help="folder for the scene files and their index.json")

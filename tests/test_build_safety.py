@@ -20,11 +20,11 @@ from skena_bench.cli import main
 from skena_bench.dataset import build
 from skena_bench.dataset.build import OutputInUse, build_dataset
 from skena_bench.dataset.generate import DatasetConfig
-from skena_bench.dataset.import_config import MeshImportError
-from skena_bench.dataset.scene_import import import_mesh, import_scenes
 from skena_bench.dataset.stats import stats_figure
 from skena_bench.dataset.store import Dataset
 from skena_bench.errors import ClusterUnreachable, InvalidArgument, RunInterrupted
+from skena_bench.scenes.import_config import MeshImportError
+from skena_bench.scenes.scene_import import import_mesh, import_scenes
 from tests.conftest import free_port
 from tests.test_dataset import TINY
 

@@ -12,12 +12,12 @@ import trimesh
 
 from skena_bench.cli import main
 from skena_bench.config import TaskConfig
-from skena_bench.dataset.import_config import ImportOptions, MeshImportError
-from skena_bench.dataset.scene_import import import_mesh, import_scenes
 from skena_bench.nav.geodesic import GeodesicField
 from skena_bench.scenes import Box, NavGrid, Scene, generate_apartment
 from skena_bench.scenes.grid import navigability_grid
+from skena_bench.scenes.import_config import ImportOptions, MeshImportError
 from skena_bench.scenes.meshes import export_scene, scene_trimesh
+from skena_bench.scenes.scene_import import import_mesh, import_scenes
 
 TASK = TaskConfig()
 

@@ -6,7 +6,6 @@ layout segmented into rooms by a distance-transform watershed first.
 
 from __future__ import annotations
 
-import heapq
 from dataclasses import dataclass
 
 import cv2
@@ -14,6 +13,7 @@ import numpy as np
 from scipy import ndimage
 
 from skena_bench.scenes.grid import room_id_raster
+from skena_bench.scenes.rooms import room_labels
 from skena_bench.scenes.types import Room, Scene
 from skena_bench.sketch.occupancy import OccupancyMap
 
@@ -32,24 +32,9 @@ class RouteRegion:
     """World (xmin, ymin, xmax, ymax) of the crop, margin included."""
 
 
-def room_labels(layout: OccupancyMap, door_width: float = 1.0) -> np.ndarray:
-    """int32 (H, W): watershed basins of the layout's free space, 1..K (0 outside free space).
-
-    Basin centres are the maxima of the distance to the nearest wall that stand well above the half-width of a
-    door, so basins split at doorways.
-    """
-    dist = ndimage.distance_transform_edt(layout.free) * layout.cell
-    size = max(3, int(round(door_width / layout.cell)) | 1)
-    peaks = (dist == ndimage.maximum_filter(dist, size=size)) & (dist > door_width / 2 + 0.1)
-    markers, count = ndimage.label(ndimage.binary_dilation(peaks, iterations=2) & layout.free)
-    if count == 0:
-        markers, count = ndimage.label(layout.free)
-    return _priority_flood(-dist, markers, layout.free)
-
-
 def segment_rooms(layout: OccupancyMap, min_room_area: float = 2.0, door_width: float = 1.0) -> tuple[Room, ...]:
     """Rooms of a layout that has none, by watershed on the distance transform of free space (``room_labels``)."""
-    labels = room_labels(layout, door_width)
+    labels = room_labels(layout.free, layout.cell, door_width)
     rooms = []
     for k in range(1, int(labels.max()) + 1):
         mask = ((labels == k) & layout.free).astype(np.uint8)
@@ -61,25 +46,6 @@ def segment_rooms(layout: OccupancyMap, min_room_area: float = 2.0, door_width: 
         xs, ys = layout.to_world(poly[:, 1], poly[:, 0])
         rooms.append(Room(id=len(rooms), type="room", polygon=tuple(zip(xs.tolist(), ys.tolist()))))
     return tuple(rooms)
-
-
-def _priority_flood(height: np.ndarray, markers: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    """Watershed by priority flooding: cells join the basin that reaches them at the lowest level first.
-
-    (scipy's ``watershed_ift`` minimises the largest step on a path instead, which ties
-    every cell near a wall between neighbouring rooms and splits rooms badly.)
-    """
-    labels = markers.astype(np.int32).copy()
-    rows, cols = height.shape
-    heap = [(float(height[r, c]), int(r), int(c)) for r, c in np.argwhere(labels > 0)]
-    heapq.heapify(heap)
-    while heap:
-        _, r, c = heapq.heappop(heap)
-        for nr, nc in ((r - 1, c), (r + 1, c), (r, c - 1), (r, c + 1)):
-            if 0 <= nr < rows and 0 <= nc < cols and mask[nr, nc] and labels[nr, nc] == 0:
-                labels[nr, nc] = labels[r, c]
-                heapq.heappush(heap, (float(height[nr, nc]), nr, nc))
-    return labels
 
 
 def scene_rooms(scene: Scene, layout: OccupancyMap) -> tuple[Room, ...]:

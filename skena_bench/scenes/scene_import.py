@@ -36,8 +36,8 @@ from scipy import ndimage
 
 from skena_bench.config import TaskConfig
 from skena_bench.core import sha256_file
-from skena_bench.dataset.import_config import ImportOptions, MeshImportError
 from skena_bench.errors import InvalidArgument
+from skena_bench.scenes.import_config import ImportOptions, MeshImportError
 from skena_bench.scenes.types import Mesh, Room, Scene, signed_area
 
 FORMATS = (".glb", ".gltf", ".obj", ".ply")
@@ -238,7 +238,6 @@ def free_space_span(free: np.ndarray, cell: float) -> float:
 def build_storey_scene(tri: Triangles, name: str, rooms: tuple[Room, ...] | None, source: dict[str, Any]) -> Scene:
     """A scene of one storey's triangles: colour meshes, rooms (watershed when ``rooms`` is None), ceiling."""
     from skena_bench.scenes.grid import FLOOR_CLEARANCE, occupancy_slice
-    from skena_bench.sketch.occupancy import OccupancyMap
 
     meshes = color_meshes(tri)
     top = float(tri.vertices[:, 2].max())
@@ -258,25 +257,30 @@ def build_storey_scene(tri: Triangles, name: str, rooms: tuple[Room, ...] | None
             f"{free.sum() * cell * cell:.1f} m^2). Is the scale right (--scale), and is this the right floor?"
         )
     if rooms is None:
-        rooms = watershed_rooms(OccupancyMap(free=free, x0=x0, y0=y0, cell=cell), floor, bounds=bare.bounds())
+        rooms = watershed_rooms(free, (x0, y0, cell), floor, bounds=bare.bounds())
     return Scene(name=name, meshes=meshes, rooms=rooms, ceiling_height=ceiling, source=source)
 
 
 def watershed_rooms(
-    layout, floor: np.ndarray, min_room_area: float = 2.0, bounds: tuple[float, float, float, float] | None = None
+    free: np.ndarray,
+    lattice: tuple[float, float, float],
+    floor: np.ndarray,
+    min_room_area: float = 2.0,
+    bounds: tuple[float, float, float, float] | None = None,
 ) -> tuple[Room, ...]:
     """Rooms that tile the floor: the watershed basins of the free floor (``room_labels``), basins under
     ``min_room_area`` m^2 given to their neighbours, and every floor cell (under furniture, along walls) given to
     the nearest basin. The navigability grid keeps only what lies inside some room, so the rooms must cover all
-    the free floor, not only the outline a traced basin would have."""
-    from skena_bench.sketch.region import room_labels
+    the free floor, not only the outline a traced basin would have. ``lattice`` is (x0, y0, cell) of the grids:
+    the world corner of cell (0, 0) and the cell size."""
+    from skena_bench.scenes.rooms import room_labels
 
-    cell = layout.cell
-    labels = room_labels(layout)
+    x0, y0, cell = lattice
+    labels = room_labels(free, cell)
     sizes = np.bincount(labels.ravel())
     labels[np.isin(labels, np.nonzero(sizes * cell * cell < min_room_area)[0])] = 0
     if not labels.any():
-        labels = layout.free.astype(np.int32)
+        labels = free.astype(np.int32)
     nearest = ndimage.distance_transform_edt(labels == 0, return_distances=False, return_indices=True)
     spread = np.where(floor, labels[nearest[0], nearest[1]], 0)
     rooms = []
@@ -287,7 +291,7 @@ def watershed_rooms(
         poly = cv2.approxPolyDP(contour, epsilon=0.5, closed=True)[:, 0, :]
         if len(poly) < 3:
             continue
-        xs, ys = layout.to_world(poly[:, 1], poly[:, 0])
+        xs, ys = x0 + (poly[:, 0] + 0.5) * cell, y0 + (poly[:, 1] + 0.5) * cell  # cell centres (x: column)
         if bounds is not None:  # rooms within the geometry's bounds, so the grid's lattice stays the geometry's
             xs, ys = np.clip(xs, bounds[0], bounds[2]), np.clip(ys, bounds[1], bounds[3])
         rooms.append(Room(id=len(rooms), type="room", polygon=tuple(zip(xs.tolist(), ys.tolist()))))
