@@ -44,31 +44,14 @@ with learning_stack("skena_bench.sb3"):
     import torch as th
     from stable_baselines3.common.preprocessing import is_image_space_channels_first
     from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
-    from torch import nn
     from torch.nn import functional as F
+
+    from skena_bench.torch_layers import MIN_IMAGE_SIZE, small_cnn
 
 REQUIRED_KEYS = ("depth", "sketch", "sketch_start", "sketch_goal", "sketch_heading", "pose")
 """The keys of SkeNaEnv's observation that the extractor reads; ``rgb`` is read when present."""
 POSE_SCALE = 10.0
 """Metres per unit of the pose's x and y as the network sees them (an apartment spans about ten metres)."""
-MIN_IMAGE_SIZE = 36
-"""The smallest ``image_size`` the CNN's three convolutions can take."""
-
-
-def small_cnn(channels: int, size: int, features: int) -> nn.Sequential:
-    """A NatureCNN-shaped stack for (B, channels, size, size) inputs, with a quarter of its widths; (B, features)."""
-    convs = nn.Sequential(
-        nn.Conv2d(channels, 16, kernel_size=8, stride=4),
-        nn.ReLU(),
-        nn.Conv2d(16, 32, kernel_size=4, stride=2),
-        nn.ReLU(),
-        nn.Conv2d(32, 32, kernel_size=3, stride=1),
-        nn.ReLU(),
-        nn.Flatten(),
-    )
-    with th.no_grad():
-        flat = convs(th.zeros(1, channels, size, size)).shape[1]
-    return nn.Sequential(convs, nn.Linear(flat, features), nn.ReLU())
 
 
 class SkeNaExtractor(BaseFeaturesExtractor):

@@ -1,6 +1,7 @@
 """The SB3 features extractor: what it reads from each key, its policy kwargs, and PPO training with it."""
 
 import importlib
+import subprocess
 import sys
 
 import numpy as np
@@ -124,3 +125,21 @@ def test_importing_it_without_the_baselines_extra_says_what_to_install(monkeypat
         ModuleNotFoundError, match=r"skena_bench.sb3 needs torch.*pip install \"skena-bench\[baselines\]\""
     ):
         importlib.import_module("skena_bench.sb3")
+
+
+def test_the_baselines_models_load_without_stable_baselines3_and_without_each_other():
+    """Their shared pieces live in skena_baselines.common and skena_bench.torch_layers (torch only)."""
+    code = """
+import sys
+sys.modules["stable_baselines3"] = None  # as if it were not installed: importing it raises
+from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet
+SkeNavigatorNet(ModelConfig())
+assert "skena_baselines.flodiff.model" not in sys.modules
+del sys.modules["skena_baselines.skenavigator.model"]
+from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet
+FloDiffNet(FloDiffConfig())
+assert "skena_baselines.skenavigator.model" not in sys.modules
+assert "skena_bench.sb3" not in sys.modules
+"""
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr

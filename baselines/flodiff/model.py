@@ -4,9 +4,10 @@ FloDiff (FloNa, "Floor Plan Guided Embodied Visual Navigation") is a NoMaD-style
 floor plan; SkeNa's paper feeds it the sketch in the floor plan's place. As here:
 
 - **Condition.** Each of the current and ``context`` past depth frames through one small CNN (FloDiff uses
-  EfficientNet-B0 per frame; on this CPU a quarter-width NatureCNN, ``skena_bench.sb3.small_cnn``), one token each;
-  the sketch stacked with the current frame (resized to the sketch) through a second CNN, one token; one token of
-  the odometry pose and the sketch's markers (start, goal, start heading, and the goal in the start arrow's axes).
+  EfficientNet-B0 per frame; on this CPU a quarter-width NatureCNN, ``skena_bench.torch_layers.small_cnn``), one
+  token each; the sketch stacked with the current frame (resized to the sketch) through a second CNN, one token;
+  one token of the odometry pose and the sketch's markers (start, goal, start heading, and the goal in the start
+  arrow's axes).
   A small transformer fuses the tokens (with a learned position embedding per slot) and their mean is the condition.
 - **Noise prediction.** A 1-D U-Net over ``horizon`` future 2-D waypoints in the agent's frame (x forward, y left,
   divided by ``waypoint_scale``), every residual block FiLM-conditioned on the condition and the diffusion step
@@ -24,12 +25,12 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from skena_baselines.skenavigator.model import sketch_to_start_frame
+from skena_baselines.common import sketch_to_start_frame
 from torch import nn
 from torch.nn import functional as F
 
 from skena_bench.errors import InvalidArgument
-from skena_bench.sb3 import small_cnn
+from skena_bench.torch_layers import small_cnn
 
 VECTOR = 12
 """Width of the pose-and-markers input: pose (x, y over pose_scale, sin and cos yaw), start and goal markers,
@@ -275,7 +276,3 @@ class FloDiffNet(nn.Module):
             eps = noise(x, t.reshape(1).expand(b), condition)
             x = noise_scheduler.step(eps, t, x, generator=generator).prev_sample
         return x * c.waypoint_scale
-
-
-def parameter_count(net: nn.Module) -> int:
-    return sum(p.numel() for p in net.parameters())

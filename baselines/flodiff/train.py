@@ -36,7 +36,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, parameter_count, scheduler
+from skena_baselines.common import parameter_count
+from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, scheduler
 from skena_baselines.training import Log, cli_main, rng_state, save_atomic, set_rng_state
 from torch.nn import functional as F
 

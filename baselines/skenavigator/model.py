@@ -22,11 +22,12 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass
 
 import torch
+from skena_baselines.common import rotate, sketch_to_start_frame
 from skena_baselines.skenavigator.rmd import lattice, ray_descriptors, sketch_obstacles
 from torch import nn
 from torch.nn import functional as F
 
-from skena_bench.sb3 import small_cnn  # the NatureCNN-shaped encoder at a quarter width, as the SB3 baseline uses
+from skena_bench.torch_layers import small_cnn  # NatureCNN at a quarter width, as the SB3 extractor uses
 
 POSE_SCALE = 10.0
 """Metres per unit of positions as the network sees them (an apartment spans about ten metres)."""
@@ -73,22 +74,6 @@ class ModelConfig:
 
     def to_dict(self) -> dict:
         return asdict(self)
-
-
-def rotate(vectors: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
-    """(..., 2) vectors turned counter-clockwise by ``angle`` (broadcast over the leading dimensions)."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    x, y = vectors[..., 0], vectors[..., 1]
-    return torch.stack([c * x - s * y, s * x + c * y], dim=-1)
-
-
-def sketch_to_start_frame(points: torch.Tensor, start: torch.Tensor, heading: torch.Tensor) -> torch.Tensor:
-    """Sketch points (B, ..., 2) in image coordinates (0..1, y down) relative to the start marker, in the start
-    frame's axes (x along the start heading, y to its left), in sketch units (the sketch's scale is unknown)."""
-    shape = (start.shape[0],) + (1,) * (points.dim() - 2) + (2,)
-    d = points - start.reshape(shape)
-    up = torch.stack([d[..., 0], -d[..., 1]], dim=-1)  # y up, as the heading is measured (as displayed)
-    return rotate(up, -heading.reshape(shape[:-1]))
 
 
 class DAGP(nn.Module):
@@ -246,11 +231,6 @@ class SkeNavigatorNet(nn.Module):
                 outputs.append(out)
         hidden = torch.cat(outputs, dim=0)
         return self.actor(hidden), self.critic(hidden)[..., 0], state
-
-
-def parameter_count(module: nn.Module) -> int:
-    """Number of trainable parameters."""
-    return sum(p.numel() for p in module.parameters() if p.requires_grad)
 
 
 def goal_loss(predicted: torch.Tensor, true: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:

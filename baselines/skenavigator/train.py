@@ -48,7 +48,8 @@ from typing import Any
 
 import numpy as np
 import torch
-from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, goal_loss, parameter_count
+from skena_baselines.common import parameter_count
+from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, goal_loss
 from skena_baselines.training import Log, cli_main, rng_state, save_atomic, set_rng_state
 from torch.nn import functional as F
 
