@@ -24,12 +24,7 @@ Outputs in ``--out``: ``checkpoint.pt``, ``model.pt`` (the EMA weights and confi
 
 from __future__ import annotations
 
-import dataclasses
 import json
-import os
-import random
-import sys
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,22 +33,18 @@ import numpy as np
 import torch
 from skena_baselines.common import parameter_count
 from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, scheduler
-from skena_baselines.training import Log, cli_main, rng_state, save_atomic, set_rng_state
+from skena_baselines.training import Progress, Run, RunArgs, cli_main, open_demos
 from torch.nn import functional as F
 
 from skena_bench.errors import InvalidArgument, UserError
 
 
 @dataclass(frozen=True)
-class Args:
-    """Every setting of a training run (``--help`` lists them)."""
+class Args(RunArgs):
+    """Every setting of a training run (``--help`` lists them; ``RunArgs`` has those of every trainer)."""
 
-    out: str
-    """Run directory: checkpoint.pt, model.pt, log.csv, curve.png."""
     demos: str
     """Expert demonstrations (a `skena-bench demos collect` directory at 64 px depth and 128 px sketches)."""
-    seed: int = 0
-    """Seed of every generator (torch, numpy)."""
     updates: int = 20000
     """Optimiser updates."""
     batch_size: int = 64
@@ -80,16 +71,9 @@ class Args:
     """Env steps between two waypoints."""
     max_grad_norm: float = 1.0
     """Gradient norm clip."""
-    checkpoint_minutes: float = 5.0
-    """Write checkpoint.pt at least this often (and at the end)."""
-    torch_threads: int = 1
-    """torch CPU threads."""
-    resume: bool = False
-    """Continue the run in --out from its checkpoint.pt, exactly."""
-    halt_after_updates: int = 0
-    """Testing aid: checkpoint and exit (as if killed) after this many updates (0: never)."""
 
     def check(self) -> None:
+        super().check()
         for name in ("updates", "batch_size", "eval_every", "horizon", "waypoint_stride"):
             if getattr(self, name) < 1:
                 raise InvalidArgument(f"--{name.replace('_', '-')} {getattr(self, name)}; give a positive number")
@@ -117,16 +101,7 @@ class Windows:
     """
 
     def __init__(self, root: str, config: FloDiffConfig, chunk: int = 20000):
-        from skena_bench.demos.store import DemoDataset
-
-        data = DemoDataset(root)
-        settings = data.settings
-        if settings["resolution"] != config.resolution or settings["sketch_size"] != config.sketch_size:
-            raise UserError(
-                f"{root} holds {settings['resolution']} px depth and {settings['sketch_size']} px sketches; FloDiff "
-                f"reads {config.resolution} and {config.sketch_size}: collect with `skena-bench demos collect "
-                f"--resolution {config.resolution} --sketch-size {config.sketch_size} ...`"
-            )
+        data = open_demos(root, config.resolution, config.sketch_size)
         self.config = config
         n = len(data)
         steps = [e["steps"] for e in data.episodes()]
@@ -197,9 +172,9 @@ def losses(net: FloDiffNet, noise_scheduler, batch: dict[str, torch.Tensor], noi
 # -- the log and the curve -------------------------------------------------------------------------------------------
 
 
-class FloDiffLog(Log):
-    FIELDS = ["update", "samples", "wall_s", "lr", "loss", "noise_loss", "distance_loss", "heldout_noise_loss",
+LOG_FIELDS = ["update", "samples", "wall_s", "lr", "loss", "noise_loss", "distance_loss", "heldout_noise_loss",
               "heldout_distance_mae"]  # fmt: skip
+"""The columns of ``log.csv``: one row per update, the held-out losses every ``eval_every`` updates."""
 
 
 def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
@@ -235,33 +210,37 @@ def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
 # -- the run ---------------------------------------------------------------------------------------------------------
 
 
-def saved_args(args: Args) -> dict[str, Any]:
-    return dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0))
+@dataclass
+class HeldOut:
+    """Windows of the held-out episodes (at most 512), with fixed noise and diffusion steps: one evaluation's losses
+    compare with the next one's."""
+
+    batch: dict[str, torch.Tensor]
+    noise: torch.Tensor
+    steps: torch.Tensor
+
+    @classmethod
+    def of(cls, data: Windows, idx: np.ndarray) -> HeldOut:
+        picked = np.sort(np.random.default_rng(12345).choice(idx, size=min(512, len(idx)), replace=False))
+        g = torch.Generator().manual_seed(12345)
+        noise = torch.randn(len(picked), data.config.horizon, 2, generator=g)
+        steps = torch.randint(0, data.config.diffusion_steps, (len(picked),), generator=g)
+        return cls(data.batch(picked), noise, steps)
+
+    def losses(self, net: FloDiffNet, noise_scheduler) -> dict[str, float]:
+        """``net``'s noise loss and distance error on these windows."""
+        with torch.no_grad():
+            noise_loss, _, mae = losses(net, noise_scheduler, self.batch, self.noise, self.steps)
+        return {"heldout_noise_loss": noise_loss.item(), "heldout_distance_mae": mae.item()}
 
 
 def train(args: Args) -> Path:
-    args.check()
-    out = Path(args.out)
-    ckpt_path = out / "checkpoint.pt"
-    if args.resume and not ckpt_path.is_file():
-        raise UserError(f"--resume: no checkpoint at {ckpt_path}; start the run without --resume")
-    if not args.resume and ckpt_path.exists():
-        raise UserError(f"{out} already holds a run (checkpoint.pt); add --resume to continue it, or pick a new --out")
-    saved = None
-    if args.resume:
-        saved = torch.load(ckpt_path, weights_only=False)
-        defaults = {f.name: f.default for f in dataclasses.fields(Args)}
-        changed = [k for k, v in saved_args(args).items() if saved["args"].get(k, defaults[k]) != v]
-        if changed:
-            raise UserError(f"--resume with other settings than the run in {out} ({', '.join(changed)}); "
-                            "give the same arguments")  # fmt: skip
+    """Train as ``args`` say (resuming with ``--resume``); writes the run's files and returns its model.pt."""
+    run = Run(args, Progress(), LOG_FIELDS)
+    progress = run.progress
     from diffusers.optimization import get_scheduler
     from diffusers.training_utils import EMAModel
 
-    torch.set_num_threads(args.torch_threads)
-    torch.manual_seed(args.seed)
-    random.seed(args.seed)
-    rng = np.random.default_rng(args.seed)
     config = model_config(args)
     data = Windows(args.demos, config)
     if data.episodes <= args.holdout:
@@ -269,57 +248,22 @@ def train(args: Args) -> Path:
                         "collect more or lower --holdout")  # fmt: skip
     train_idx = data.transitions(0, data.episodes - args.holdout)
     held_idx = data.transitions(data.episodes - args.holdout, data.episodes)
-    if len(held_idx):  # a fixed held-out batch, fixed noise and steps: comparable from one evaluation to the next
-        fixed = np.random.default_rng(12345)
-        held_idx = np.sort(fixed.choice(held_idx, size=min(512, len(held_idx)), replace=False))
-        held = data.batch(held_idx)
-        g = torch.Generator().manual_seed(12345)
-        held_noise = torch.randn(len(held_idx), config.horizon, 2, generator=g)
-        held_steps = torch.randint(0, config.diffusion_steps, (len(held_idx),), generator=g)
+    held = HeldOut.of(data, held_idx) if len(held_idx) else None
 
     net = FloDiffNet(config)
     noise_scheduler = scheduler(config)
     optimizer = torch.optim.AdamW(net.parameters(), lr=args.lr, weight_decay=args.weight_decay)
     lr_schedule = get_scheduler("cosine", optimizer, num_warmup_steps=args.warmup, num_training_steps=args.updates)
     ema = EMAModel(net.parameters(), power=args.ema_power)
-    ema_net = FloDiffNet(config)
-    state: dict[str, Any] = {"update": 0, "samples": 0, "wall_s": 0.0}
-    rows: list[dict[str, Any]] = []
-    if saved is not None:
-        net.load_state_dict(saved["model"])
-        ema.load_state_dict(saved["ema"])
-        optimizer.load_state_dict(saved["optimizer"])
-        lr_schedule.load_state_dict(saved["lr_schedule"])
-        state, rows = saved["state"], saved["log"]
-        set_rng_state(saved["rng"], rng)
-        print(f"resumed {out} at update {state['update']}", flush=True)
-    out.mkdir(parents=True, exist_ok=True)
-    log = FloDiffLog(out / "log.csv", rows)
-    started = time.monotonic() - state["wall_s"]
-    last_save = time.monotonic()
+    ema_net = FloDiffNet(config)  # the EMA's weights, for the held-out losses and the agent's file
+    run.resume(model=net, ema=ema, optimizer=optimizer, lr_schedule=lr_schedule)
     print(f"FloDiff: {parameter_count(net):,} parameters; {len(train_idx):,} training windows from "
-          f"{data.episodes - args.holdout} episodes, {len(held_idx)} held-out", flush=True)  # fmt: skip
-
-    def checkpoint() -> None:
-        nonlocal last_save
-        state["wall_s"] = time.monotonic() - started
-        save_atomic({"args": saved_args(args), "config": config.to_dict(), "model": net.state_dict(),
-                     "ema": ema.state_dict(), "optimizer": optimizer.state_dict(),
-                     "lr_schedule": lr_schedule.state_dict(), "state": state, "log": log.rows,
-                     "rng": rng_state(rng)}, ckpt_path)  # fmt: skip
-        last_save = time.monotonic()
-
-    def heldout() -> dict[str, float]:
-        if not len(held_idx):
-            return {}
-        ema.copy_to(ema_net.parameters())
-        with torch.no_grad():
-            noise_loss, _, mae = losses(ema_net, noise_scheduler, held, held_noise, held_steps)
-        return {"heldout_noise_loss": noise_loss.item(), "heldout_distance_mae": mae.item()}
+          f"{data.episodes - args.holdout} episodes, {len(held.steps) if held else 0} held-out",
+          flush=True)  # fmt: skip
 
     net.train()
-    while state["update"] < args.updates:
-        idx = rng.choice(train_idx, size=args.batch_size)
+    while progress.update < args.updates:
+        idx = run.rng.choice(train_idx, size=args.batch_size)
         batch = data.batch(idx)
         noise = torch.randn(args.batch_size, config.horizon, 2)
         steps = torch.randint(0, config.diffusion_steps, (args.batch_size,))
@@ -331,36 +275,32 @@ def train(args: Args) -> Path:
         optimizer.step()
         lr_schedule.step()
         ema.step(net.parameters())
-        state["update"] += 1
-        state["samples"] += args.batch_size
-        row = {"update": state["update"], "samples": state["samples"], "wall_s": round(time.monotonic() - started, 1),
+        progress.update += 1
+        progress.samples += args.batch_size
+        row = {"update": progress.update, "samples": progress.samples, "wall_s": round(run.elapsed(), 1),
                "lr": optimizer.param_groups[0]["lr"], "loss": loss.item(), "noise_loss": noise_loss.item(),
                "distance_loss": distance_loss.item()}  # fmt: skip
-        if state["update"] % args.eval_every == 0 or state["update"] == args.updates:
-            row.update(heldout())
-            print(f"update {state['update']}/{args.updates}  noise {noise_loss.item():.4f}  "
+        if progress.update % args.eval_every == 0 or progress.update == args.updates:
+            if held is not None:
+                ema.copy_to(ema_net.parameters())
+                row.update(held.losses(ema_net, noise_scheduler))
+            print(f"update {progress.update}/{args.updates}  noise {noise_loss.item():.4f}  "
                   f"held-out noise {row.get('heldout_noise_loss', float('nan')):.4f}  "
                   f"distance mae {row.get('heldout_distance_mae', float('nan')):.2f} m  "
-                  f"{time.monotonic() - started:.0f}s", flush=True)  # fmt: skip
-        log.add(**row)
-        if time.monotonic() - last_save > args.checkpoint_minutes * 60:
-            checkpoint()
-        if args.halt_after_updates and state["update"] >= args.halt_after_updates and state["update"] < args.updates:
-            checkpoint()
-            print(f"halted after {state['update']} updates (--halt-after-updates)", flush=True)
-            sys.stdout.flush()
-            os._exit(0)
-    checkpoint()
+                  f"{run.elapsed():.0f}s", flush=True)  # fmt: skip
+        run.log.add(**row)
+        run.tick()
+    run.save()
+
     ema.copy_to(ema_net.parameters())
-    meta = {"seed": args.seed, "updates": state["update"], "samples": state["samples"],
-            "wall_s": round(time.monotonic() - started, 1), "demos": str(args.demos),
+    meta = {"seed": args.seed, "updates": progress.update, "samples": progress.samples,
+            "wall_s": round(run.elapsed(), 1), "demos": str(args.demos),
             "demos_settings": json.loads((Path(args.demos) / "index.json").read_text())["settings"]}  # fmt: skip
-    save_atomic({"config": config.to_dict(), "model": ema_net.state_dict(), "meta": meta}, out / "model.pt")
-    (out / "model.json").write_text(json.dumps({"args": saved_args(args), "config": config.to_dict(), **meta},
-                                               indent=1) + "\n")  # fmt: skip
-    plot_curve(log.rows, out / "curve.png")
-    print(f"wrote {out / 'model.pt'} ({state['samples']:,} samples, {meta['wall_s']:.0f} s)", flush=True)
-    return out / "model.pt"
+    model_path = run.write_model(config.to_dict(), ema_net.state_dict(), meta,
+                                 {"args": args.saved(), "config": config.to_dict(), **meta})  # fmt: skip
+    plot_curve(run.log.rows, run.out / "curve.png")
+    print(f"wrote {model_path} ({progress.samples:,} samples, {meta['wall_s']:.0f} s)", flush=True)
+    return model_path
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -3,12 +3,13 @@
     python -m skena_baselines.skenavigator.train --out runs/skenavigator --variant full \\
         --demos DEMOS --bc-updates 3000 --dagger-rounds 4 --total-steps 200000
 
-One file, top to bottom, in the manner of CleanRL's ``ppo_atari_lstm.py``: arguments, helpers, then the three
-phases in order. Why not stable-baselines3 (or sb3-contrib's RecurrentPPO): the policy is a GRU whose input holds
-DAGP's goal prediction, trained jointly with an auxiliary L2 loss against a per-step label (the true goal in the
-start frame, ``info["goal"]``) that PPO's rollout buffer has no place for; the sketch is encoded once per episode,
-not once per step as an SB3 features extractor must; and the exploration map is state the agent builds, not an
-observation. Forcing that through SB3's buffers and policies would hide more than the ~150 lines of PPO below.
+One file, top to bottom, in the manner of CleanRL's ``ppo_atari_lstm.py``: arguments, helpers, then ``train`` and
+its three phases in order, each one loop. Why not stable-baselines3 (or sb3-contrib's RecurrentPPO): the policy is
+a GRU whose input holds DAGP's goal prediction, trained jointly with an auxiliary L2 loss against a per-step label
+(the true goal in the start frame, ``info["goal"]``) that PPO's rollout buffer has no place for; the sketch is
+encoded once per episode, not once per step as an SB3 features extractor must; and the exploration map is state
+the agent builds, not an observation. Forcing that through SB3's buffers and policies would hide more than the
+~150 lines of PPO below.
 
 Phases (each optional; a run may be resumed in any of them):
 
@@ -24,25 +25,20 @@ Phases (each optional; a run may be resumed in any of them):
    decay 0.01. The critic first learns alone for ``critic_warmup`` updates so that a fresh value head does not
    pull the cloned policy around.
 
-Resume: a checkpoint (every ``checkpoint_minutes``) holds the weights, the optimiser, every random generator,
-the log so far and, in PPO, each env's episode (its index and the actions taken since its reset; the env is
-deterministic, so replaying them restores the exact state, exploration map included) and the GRU's state.
-``--resume`` continues a killed run exactly: the same final weights as a run never stopped.
+Resume (``skena_baselines.training.Run``): a checkpoint (every ``checkpoint_minutes``) holds the weights, the
+phase's optimiser, every random generator, the log so far, DAgger's episodes and, in PPO, each env's episode (its
+index and the actions taken since its reset; the env is deterministic, so replaying them restores the exact state,
+exploration map included) and the GRU's state. ``--resume`` continues a killed run exactly: the same final weights
+and log as a run never stopped.
 
 Outputs in ``--out``: ``checkpoint.pt`` (resume state), ``model.pt`` (the weights and config an agent loads, written
-at the end), ``log.csv`` (one row per update) and ``curve.png``.
+at the end), ``model.json``, ``log.csv`` (one row per update) and ``curve.png``.
 """
 
 from __future__ import annotations
 
-import dataclasses
-import json
 import math
-import os
-import random
-import sys
-import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -50,10 +46,12 @@ import numpy as np
 import torch
 from skena_baselines.common import parameter_count
 from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, goal_loss
-from skena_baselines.training import Log, cli_main, rng_state, save_atomic, set_rng_state
+from skena_baselines.training import Progress, Run, RunArgs, cli_main, open_demos
 from torch.nn import functional as F
 
-from skena_bench.errors import InvalidArgument, UserError
+from skena_bench.dataset.splits import Split
+from skena_bench.env_spec import EnvSpec
+from skena_bench.errors import InvalidArgument
 from skena_bench.nav.mapping import ExplorationMap, MapConfig
 
 VARIANTS = {
@@ -67,16 +65,26 @@ START_ACTION = 4
 """The previous-action input at an episode's first step."""
 
 
-@dataclass(frozen=True)
-class Args:
-    """Every setting of a training run (``--help`` lists them)."""
+NOT_OPTIONS = ("split", "resolution", "sketch_size", "rgb", "expert_labels", "sketch_shuffle", "user_sketches")
+"""Env settings the trainer sets itself: the train split, the sensors of the model (its variant's ``ModelConfig``)
+and the expert's labels; the val splits' controls do not apply."""
 
-    out: str
-    """Run directory: checkpoint.pt, model.pt, log.csv, curve.png."""
+
+@dataclass(frozen=True, kw_only=True)
+class Args(RunArgs, EnvSpec):
+    """Every setting of a training run (``--help`` lists them): the run's (``RunArgs``), the training envs'
+    (``EnvSpec``, with a trainer's defaults) and the algorithm's."""
+
+    split: Split = Split.TRAIN
+    """The split the envs play: train (the val splits are for evaluation only)."""
+    expert_labels: bool = True
+    """The expert's action in every step's info: DAgger's labels and the paper reward's imitation term."""
+    renderer: str = "fast"
+    """Depth renderer of the training envs (rgbd needs tiny)."""
+    reward: str = "paper"
+    """Reward preset of the env (paper: r_d 2.0, r_i 0.05, r_s 10)."""
     variant: str = "full"
     """Model: full (depth + map + DAGP), map (depth + map), depth (depth only), rgbd (RGB-D)."""
-    seed: int = 0
-    """Seed of every generator (torch, numpy, episode order)."""
     demos: str | None = None
     """Expert demonstrations for BC (a `skena-bench demos collect` directory); needed when bc_updates > 0."""
     bc_updates: int = 0
@@ -127,20 +135,9 @@ class Args:
     """Gradient norm clip."""
     critic_warmup: int = 5
     """First PPO updates that train only the critic (and the goal loss)."""
-    reward: str = "paper"
-    """Reward preset of the env (paper: r_d 2.0, r_i 0.05, r_s 10)."""
-    renderer: str = "fast"
-    """Depth renderer of the training envs (rgbd needs tiny)."""
-    checkpoint_minutes: float = 5.0
-    """Write checkpoint.pt at least this often (and at the end of every phase)."""
-    torch_threads: int = 1
-    """torch CPU threads (1 is fastest for these small batches on a busy 2-core machine)."""
-    resume: bool = False
-    """Continue the run in --out from its checkpoint.pt, exactly."""
-    halt_after_updates: int = 0
-    """Testing aid: checkpoint and exit (as if killed) after this many updates in total (0: never)."""
 
     def check(self) -> None:
+        super().check()
         if self.variant not in VARIANTS:
             raise InvalidArgument(f"--variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
         if self.bc_updates > 0 and not self.demos:
@@ -208,12 +205,10 @@ class ImitationEpisode:
 
 
 class DemoEpisodes:
-    """Whole episodes of a demonstration collection (read on demand through ``DemoDataset``)."""
+    """Whole episodes of a demonstration collection at the model's sizes (read on demand)."""
 
-    def __init__(self, root: str):
-        from skena_bench.demos.store import DemoDataset
-
-        self.data = DemoDataset(root)
+    def __init__(self, root: str, config: ModelConfig):
+        self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb)
         steps = [e["steps"] for e in self.data.episodes()]
         self.offsets = np.concatenate([[0], np.cumsum(steps)])
 
@@ -231,6 +226,39 @@ class DemoEpisodes:
             sketch={k: b[k][0] for k in ("sketch", "sketch_start", "sketch_goal", "sketch_heading")},
             rgb=b.get("rgb"),
         )
+
+
+class DaggerEpisodes:
+    """Every episode DAgger has driven (and the expert labelled) so far; a part of the checkpoint."""
+
+    def __init__(self) -> None:
+        self.episodes: list[ImitationEpisode] = []
+
+    def state_dict(self) -> list[dict[str, Any]]:
+        return [vars(e) for e in self.episodes]  # plain dicts: a checkpoint names no class of this file
+
+    def load_state_dict(self, episodes: list[dict[str, Any]]) -> None:
+        self.episodes = [ImitationEpisode(**e) for e in episodes]
+
+
+@dataclass
+class Batches:
+    """Batches of ``size`` whole episodes: of the demonstrations (BC) or, given DAgger's episodes, half of each
+    (all DAgger's without demonstrations)."""
+
+    size: int
+    demos: DemoEpisodes | None
+    dagger: list[ImitationEpisode] | None = None
+
+    def draw(self, rng: np.random.Generator) -> list[ImitationEpisode]:
+        if self.dagger is None:
+            assert self.demos is not None
+            return [self.demos[int(i)] for i in rng.integers(0, len(self.demos), size=self.size)]
+        half = self.size // 2 if self.demos is not None else 0
+        picks = rng.integers(0, len(self.dagger), size=self.size - half)
+        # A whole batch of demonstration indices is drawn and cut to half: the draws the shipped models were made with
+        demos = [self.demos[int(i)] for i in rng.integers(0, len(self.demos), size=self.size)[:half]] if half else []
+        return demos + [self.dagger[int(i)] for i in picks]
 
 
 def episode_maps(ep: ImitationEpisode, config: MapConfig) -> np.ndarray:
@@ -286,18 +314,12 @@ def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_
 # -- the env side -------------------------------------------------------------------------------------------------
 
 
-def make_env(args: Args, config: ModelConfig, expert_labels: bool = True):
+def make_env(args: Args, config: ModelConfig):
+    """A training env: the run's env settings, with the model's sensors."""
     from skena_bench.env import SkeNaEnv
 
-    return SkeNaEnv(
-        split="train",
-        renderer=args.renderer,
-        resolution=config.resolution,
-        rgb=config.use_rgb,
-        sketch_size=config.sketch_size,
-        reward=args.reward,
-        expert_labels=expert_labels,
-    )
+    sensors = {"resolution": config.resolution, "sketch_size": config.sketch_size, "rgb": config.use_rgb}
+    return SkeNaEnv(env_spec=args.env_spec(**sensors))
 
 
 class Slot:
@@ -340,6 +362,11 @@ def episode_indices(rng: np.random.Generator, count: int, train_size: int) -> li
     return [int(i) for i in rng.integers(0, train_size, size=count)]
 
 
+def train_size(env) -> int:
+    """Episodes in the train split (indices are drawn from all of them)."""
+    return int(env.dataset.manifest.splits["train"].episodes)
+
+
 def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rng: np.random.Generator, args: Args):
     """One episode driven by the policy (the expert's action with probability ``beta``), labelled by the expert."""
     config = net.config
@@ -377,14 +404,48 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
     ), slot.env.measure.result()
 
 
-# -- checkpoints and the log -----------------------------------------------------------------------------------------
+class RolloutEnvs:
+    """PPO's envs between two rollouts: each env's episode (a ``Slot``), the GRU's state, which step starts an
+    episode, and every finished episode's (success, SPL); a part of the checkpoint, restored by replaying."""
+
+    def __init__(self, args: Args, net: SkeNavigatorNet):
+        self.slots = [Slot(make_env(args, net.config), net.config) for _ in range(args.num_envs)]
+        self.train_size = train_size(self.slots[0].env)
+        self.hidden = net.initial_state(args.num_envs)
+        self.starts = torch.ones(args.num_envs)
+        self.ended: list[tuple[float, float]] = []
+
+    def start(self, rng: np.random.Generator) -> None:
+        """Every env's first episode."""
+        for slot, index in zip(self.slots, episode_indices(rng, len(self.slots), self.train_size)):
+            slot.reset(index)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "episodes": [(s.index, list(s.actions)) for s in self.slots],
+            "hidden": self.hidden,
+            "starts": self.starts,
+            "ended": self.ended,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for slot, (index, actions) in zip(self.slots, state["episodes"]):
+            slot.replay(index, actions)
+        self.hidden, self.starts, self.ended = state["hidden"], state["starts"], state["ended"]
+
+    def __enter__(self) -> RolloutEnvs:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for slot in self.slots:
+            slot.env.close()
 
 
-class SkeNavigatorLog(Log):
-    """``log.csv``: one row per update (phase, counters, losses, episode stats); cut back on resume."""
+# -- the log and the curve -------------------------------------------------------------------------------------------
 
-    FIELDS = ["phase", "update", "env_steps", "samples", "wall_s", "lr", "loss", "ce", "goal_loss", "accuracy",
+LOG_FIELDS = ["phase", "update", "env_steps", "samples", "wall_s", "lr", "loss", "ce", "goal_loss", "accuracy",
               "policy_loss", "value_loss", "entropy", "episodes", "success", "spl", "mean_reward"]  # fmt: skip
+"""The columns of ``log.csv``: one row per update (phase, counters, losses, episode stats)."""
 
 
 def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
@@ -429,361 +490,267 @@ def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
     plt.close(fig)
 
 
-# -- the run ---------------------------------------------------------------------------------------------------------
+# -- the run: train, then its three phases in order ------------------------------------------------------------------
+
+
+@dataclass
+class SkeNavigatorProgress(Progress):
+    """How far a run is: its phase, the updates in it, the env steps, and where DAgger stands."""
+
+    phase: str = "bc"
+    """bc, dagger, ppo, then done."""
+    phase_update: int = 0
+    """Updates so far in the phase (in DAgger: in the round's training)."""
+    env_steps: int = 0
+    """Env steps so far (DAgger's and PPO's)."""
+    dagger_round: int = 0
+    """DAgger rounds finished."""
+    dagger_collected: bool = False
+    """Whether this DAgger round has driven its episodes (its training is next)."""
+    last_dagger: dict[str, Any] = field(default_factory=dict)
+    """The last DAgger collection's episodes, success and SPL (logged with its round's first update)."""
 
 
 def train(args: Args) -> Path:
-    args.check()
-    out = Path(args.out)
-    ckpt_path = out / "checkpoint.pt"
-    if args.resume and not ckpt_path.is_file():
-        raise UserError(f"--resume: no checkpoint at {ckpt_path}; start the run without --resume")
-    if not args.resume and ckpt_path.exists():
-        raise UserError(f"{out} already holds a run (checkpoint.pt); add --resume to continue it, or pick a new --out")
-    out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(args.torch_threads)
-    torch.manual_seed(args.seed)
-    random.seed(args.seed)
-    rng = np.random.default_rng(args.seed)
+    """Train as ``args`` say (resuming with ``--resume``); writes the run's files and returns its model.pt."""
+    run = Run(args, SkeNavigatorProgress(), LOG_FIELDS)
+    progress = run.progress
     config = model_config(args)
     net = SkeNavigatorNet(config)
-    state: dict[str, Any] = {"phase": "bc", "update": 0, "phase_update": 0, "env_steps": 0, "samples": 0,
-                             "wall_s": 0.0, "dagger_round": 0, "dagger_collected": False}  # fmt: skip
-    dagger_data: list[ImitationEpisode] = []
-    optimizer_state = ppo_state = None
-    rows: list[dict[str, Any]] = []
-    if args.resume:
-        saved = torch.load(ckpt_path, weights_only=False)
-        current = dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0))
-        defaults = {f.name: f.default for f in dataclasses.fields(Args)}
-        changed = [k for k in current if saved["args"].get(k, defaults[k]) != current[k]]  # new options: default
-        if changed:
-            raise UserError(f"--resume with other settings than the run in {out} ({', '.join(changed)}); "
-                            "give the same arguments")  # fmt: skip
-        net.load_state_dict(saved["model"])
-        state, rows, dagger_data = saved["state"], saved["log"], saved["dagger_data"]
-        optimizer_state, ppo_state = saved["optimizer"], saved["ppo"]
-        set_rng_state(saved["rng"], rng)
-        print(f"resumed {out} at {state['phase']} update {state['phase_update']} ({state['update']} in all)")
-    log = SkeNavigatorLog(out / "log.csv", rows)
-    started = time.monotonic() - state["wall_s"]
-    last_save = time.monotonic()
-    print(f"SkeNavigator variant {args.variant}: {parameter_count(net):,} parameters", flush=True)
+    demos = DemoEpisodes(args.demos, config) if args.demos else None
+    dagger_episodes = DaggerEpisodes()
+    run.resume(model=net, dagger_episodes=dagger_episodes)
+    print(f"SkeNavigator variant {args.variant}: {parameter_count(net):,} parameters; {progress.phase} update "
+          f"{progress.phase_update} ({progress.update} in all)", flush=True)  # fmt: skip
 
-    def checkpoint(extra_ppo: dict[str, Any] | None = None, optimizer: torch.optim.Optimizer | None = None) -> None:
-        nonlocal last_save
-        state["wall_s"] = time.monotonic() - started
-        save_atomic({"args": dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0)),
-                     "model": net.state_dict(), "state": state, "log": log.rows, "dagger_data": dagger_data,
-                     "optimizer": optimizer.state_dict() if optimizer else None, "ppo": extra_ppo,
-                     "rng": rng_state(rng)}, ckpt_path)  # fmt: skip
-        last_save = time.monotonic()
-
-    def save_if_due(extra_ppo: dict[str, Any] | None, optimizer) -> None:
-        if time.monotonic() - last_save > args.checkpoint_minutes * 60:
-            checkpoint(extra_ppo, optimizer)
-
-    def maybe_halt(optimizer, extra_ppo=None) -> None:
-        if args.halt_after_updates and state["update"] >= args.halt_after_updates:
-            checkpoint(extra_ppo, optimizer)
-            print(f"halted after {state['update']} updates (--halt-after-updates)", flush=True)
-            sys.stdout.flush()
-            os._exit(0)
-
-    def imitation_optimizer(total: int):
-        opt = torch.optim.AdamW(net.parameters(), lr=args.bc_lr, weight_decay=args.weight_decay)
-        sched = torch.optim.lr_scheduler.LambdaLR(
-            opt, lambda u: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(u / max(total, 1), 1)))
-        )
-        return opt, sched
-
-    def imitation_updates(source, total: int, phase: str, extra: dict[str, Any] | None = None) -> None:
-        """``total`` updates of BC loss on batches drawn from ``source`` (a function of a generator -> episodes)."""
-        opt, sched = imitation_optimizer(total)
-        if optimizer_state is not None and state["phase_update"] > 0:
-            opt.load_state_dict(optimizer_state["opt"])
-            sched.load_state_dict(optimizer_state["sched"])
-        while state["phase_update"] < total:
-            batch = source(rng)
-            loss, stats = imitation_loss(net, batch, args.goal_coef, args.stop_weight)
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm * 10)
-            opt.step()
-            sched.step()
-            state["phase_update"] += 1
-            state["update"] += 1
-            state["samples"] += sum(len(e.depth_mm) for e in batch)
-            row = {"phase": phase, "update": state["update"], "env_steps": state["env_steps"],
-                   "samples": state["samples"], "wall_s": round(time.monotonic() - started, 1),
-                   "lr": opt.param_groups[0]["lr"], "loss": loss.item(), **stats}  # fmt: skip
-            if extra and state["phase_update"] == 1:
-                row.update(extra)
-            log.add(**row)
-            if state["phase_update"] % 50 == 0:
-                print(f"{phase} {state['phase_update']}/{total}  ce {stats['ce']:.3f}  acc {stats['accuracy']:.3f}  "
-                      f"goal {stats['goal_loss']:.4f}  {time.monotonic() - started:.0f}s", flush=True)  # fmt: skip
-            wrapped = {"opt": opt.state_dict(), "sched": sched.state_dict()}
-            save_if_due(None, _Wrapped(wrapped))
-            maybe_halt(_Wrapped(wrapped))
-
-    demos = DemoEpisodes(args.demos) if args.demos else None
-    if demos is not None:
-        got = demos.data.settings
-        if config.use_rgb and not demos.data.has_rgb:
-            raise UserError(f"{args.demos} holds no RGB; the rgbd variant needs `skena-bench demos collect --rgb "
-                            "--renderer tiny`")  # fmt: skip
-        if (got["resolution"], got["sketch_size"]) != (config.resolution, config.sketch_size):
-            raise UserError(
-                f"{args.demos} holds {got['resolution']} px depth and {got['sketch_size']} px sketches; the model "
-                f"reads {config.resolution} px and {config.sketch_size} px: collect with `skena-bench demos collect "
-                f"--resolution {config.resolution} --sketch-size {config.sketch_size}`"
-            )
-
-    def demo_batch(generator: np.random.Generator) -> list[ImitationEpisode]:
-        assert demos is not None
-        return [demos[int(i)] for i in generator.integers(0, len(demos), size=args.bc_episodes)]
-
-    # 1. BC ------------------------------------------------------------------------------------------------------
-    if state["phase"] == "bc":
+    if progress.phase == "bc":
         if args.bc_updates:
-            imitation_updates(demo_batch, args.bc_updates, "bc")
-        state.update(phase="dagger", phase_update=0)
-        optimizer_state = None
-        checkpoint()
+            behaviour_cloning(run, net, args, Batches(args.bc_episodes, demos), args.bc_updates, "bc")
+        progress.phase, progress.phase_update = "dagger", 0
+        run.save()
+    if progress.phase == "dagger":
+        if args.dagger_rounds:
+            dagger(run, net, args, demos, dagger_episodes)
+        progress.phase, progress.phase_update = "ppo", 0
+        run.save()
+    if progress.phase == "ppo":
+        if args.total_steps:
+            ppo(run, net, args)
+        progress.phase = "done"
+        run.save()
 
-    # 2. DAgger ----------------------------------------------------------------------------------------------------
-    if state["phase"] == "dagger":
-        env = make_env(args, config) if args.dagger_rounds else None
-        while state["dagger_round"] < args.dagger_rounds:
-            r = state["dagger_round"]
-            extra: dict[str, Any] = {}
-            if not state["dagger_collected"]:
-                slot, beta, results = Slot(env, config), args.dagger_beta * 0.5**r, []
-                net.eval()
-                with torch.no_grad():
-                    for index in episode_indices(rng, args.dagger_episodes, train_size(env)):
-                        ep, result = dagger_episode(net, slot, index, beta, rng, args)
-                        dagger_data.append(ep)
-                        results.append(result)
-                        state["env_steps"] += len(ep.depth_mm)
-                net.train()
-                success = float(np.mean([x["success"] for x in results]))
-                spl = float(np.mean([x["spl"] for x in results]))
-                print(f"dagger round {r + 1}/{args.dagger_rounds}: beta {beta:.3f}  success {success:.3f}  "
-                      f"SPL {spl:.3f}  ({len(dagger_data)} DAgger episodes)", flush=True)  # fmt: skip
-                state.update(dagger_collected=True, phase_update=0, last_dagger={"episodes": len(results),
-                             "success": success, "spl": spl})  # fmt: skip
-                optimizer_state = None
-                checkpoint()
-            extra = dict(state.get("last_dagger", {}))
-
-            def mixed_batch(generator: np.random.Generator) -> list[ImitationEpisode]:
-                half = args.bc_episodes // 2 if demos is not None else 0
-                picks = generator.integers(0, len(dagger_data), size=args.bc_episodes - half)
-                return (demo_batch(generator)[:half] if half else []) + [dagger_data[int(i)] for i in picks]
-
-            imitation_updates(mixed_batch, args.dagger_updates, "dagger", extra)
-            state.update(dagger_round=r + 1, dagger_collected=False, phase_update=0)
-            optimizer_state = None
-            checkpoint()
-        if env is not None:
-            env.close()
-        state.update(phase="ppo", phase_update=0)
-        checkpoint()
-
-    # 3. PPO -------------------------------------------------------------------------------------------------------
-    if state["phase"] == "ppo" and args.total_steps > 0:
-        ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_due, maybe_halt, started)
-        state.update(phase="done")
-        checkpoint()
-
-    # The agent's file: the config and the weights, nothing to resume.
-    model_path = out / "model.pt"
-    meta = {"variant": args.variant, "seed": args.seed, "updates": state["update"], "env_steps": state["env_steps"],
-            "samples": state["samples"], "wall_s": round(time.monotonic() - started, 1),
-            "args": dataclasses.asdict(dataclasses.replace(args, resume=False, halt_after_updates=0))}  # fmt: skip
-    save_atomic({"config": config.to_dict(), "model": net.state_dict(), "meta": meta}, model_path)
-    (out / "model.json").write_text(json.dumps(meta, indent=1) + "\n")
-    plot_curve(log.rows, out / "curve.png")
+    meta = {"variant": args.variant, "seed": args.seed, "updates": progress.update, "env_steps": progress.env_steps,
+            "samples": progress.samples, "wall_s": round(run.elapsed(), 1), "args": args.saved()}  # fmt: skip
+    model_path = run.write_model(config.to_dict(), net.state_dict(), meta, meta)
+    plot_curve(run.log.rows, run.out / "curve.png")
     print(f"wrote {model_path} ({meta['updates']} updates, {meta['env_steps']} env steps, {meta['wall_s']:.0f} s)")
     return model_path
 
 
-class _Wrapped:
-    """An optimizer-like holder of a state dict, so BC's (optimizer, scheduler) pair checkpoints as one."""
+def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, batches: Batches,
+                      updates: int, phase: str, first_row: dict[str, Any] | None = None) -> None:  # fmt: skip
+    """Phase 1, and the training of each DAgger round: ``updates`` updates of the imitation loss on batches of whole
+    episodes, AdamW with its learning rate cosine-decayed to a tenth. ``first_row`` joins the first update's row."""
+    progress = run.progress
+    optimizer = torch.optim.AdamW(net.parameters(), lr=args.bc_lr, weight_decay=args.weight_decay)
+    schedule = torch.optim.lr_scheduler.LambdaLR(
+        optimizer, lambda u: 0.1 + 0.9 * 0.5 * (1 + math.cos(math.pi * min(u / max(updates, 1), 1)))
+    )
+    run.track(optimizer=optimizer, schedule=schedule)
+    while progress.phase_update < updates:
+        batch = batches.draw(run.rng)
+        loss, stats = imitation_loss(net, batch, args.goal_coef, args.stop_weight)
+        optimizer.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm * 10)
+        optimizer.step()
+        schedule.step()
+        progress.phase_update += 1
+        progress.update += 1
+        progress.samples += sum(len(e.depth_mm) for e in batch)
+        first = first_row if first_row and progress.phase_update == 1 else {}
+        run.log.add(phase=phase, update=progress.update, env_steps=progress.env_steps, samples=progress.samples,
+                    wall_s=round(run.elapsed(), 1), lr=optimizer.param_groups[0]["lr"], loss=loss.item(), **stats,
+                    **first)  # fmt: skip
+        if progress.phase_update % 50 == 0:
+            print(f"{phase} {progress.phase_update}/{updates}  ce {stats['ce']:.3f}  acc {stats['accuracy']:.3f}  "
+                  f"goal {stats['goal_loss']:.4f}  {run.elapsed():.0f}s", flush=True)  # fmt: skip
+        run.tick()
+    run.untrack("optimizer", "schedule")
 
-    def __init__(self, state: dict[str, Any]):
-        self._state = state
 
-    def state_dict(self) -> dict[str, Any]:
-        return self._state
+def dagger(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, demos: DemoEpisodes | None,
+           aggregate: DaggerEpisodes) -> None:  # fmt: skip
+    """Phase 2: each round, the policy drives ``dagger_episodes`` episodes (the expert's action taken with
+    probability ``beta``, halved every round), the expert labels every step, and BC trains on the demonstrations
+    and every DAgger episode so far."""
+    progress = run.progress
+    with make_env(args, net.config) as env:
+        while progress.dagger_round < args.dagger_rounds:
+            r = progress.dagger_round
+            if not progress.dagger_collected:
+                slot, beta, results = Slot(env, net.config), args.dagger_beta * 0.5**r, []
+                net.eval()
+                with torch.no_grad():
+                    for index in episode_indices(run.rng, args.dagger_episodes, train_size(env)):
+                        episode, result = dagger_episode(net, slot, index, beta, run.rng, args)
+                        aggregate.episodes.append(episode)
+                        results.append(result)
+                        progress.env_steps += len(episode.depth_mm)
+                net.train()
+                success = float(np.mean([x["success"] for x in results]))
+                spl = float(np.mean([x["spl"] for x in results]))
+                print(f"dagger round {r + 1}/{args.dagger_rounds}: beta {beta:.3f}  success {success:.3f}  "
+                      f"SPL {spl:.3f}  ({len(aggregate.episodes)} DAgger episodes)", flush=True)  # fmt: skip
+                progress.dagger_collected, progress.phase_update = True, 0
+                progress.last_dagger = {"episodes": len(results), "success": success, "spl": spl}
+                run.save()
+            batches = Batches(args.bc_episodes, demos, aggregate.episodes)
+            behaviour_cloning(run, net, args, batches, args.dagger_updates, "dagger", progress.last_dagger)
+            progress.dagger_round, progress.dagger_collected, progress.phase_update = r + 1, False, 0
+            run.save()
 
 
-def train_size(env) -> int:
-    """Episodes in the train split (indices are drawn from all of them)."""
-    return int(env.dataset.manifest.splits["train"].episodes)
-
-
-def ppo(args, net, config, state, rng, log, ppo_state, optimizer_state, save_if_due, maybe_halt, started) -> None:
-    """PPO with the GRU and DAGP's goal loss, CleanRL-style: collect a rollout, then update on whole sequences."""
+def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> None:
+    """Phase 3: PPO with the GRU and DAGP's goal loss, CleanRL-style: collect a rollout, then update on whole
+    sequences."""
+    progress, config = run.progress, net.config
     n, steps = args.num_envs, args.rollout
     num_updates = max(1, args.total_steps // (n * steps))
     optimizer = torch.optim.AdamW(net.parameters(), lr=args.lr, eps=1e-5, weight_decay=args.weight_decay)
-    slots = [Slot(make_env(args, config), config) for _ in range(n)]
-    size = train_size(slots[0].env)
-    if ppo_state is not None:  # resume: the same episodes, in the same state
-        optimizer.load_state_dict(optimizer_state)
-        for slot, (index, actions) in zip(slots, ppo_state["episodes"]):
-            slot.replay(index, actions)
-        hidden, starts = ppo_state["hidden"], ppo_state["starts"]
-        ended = ppo_state["ended"]
-    else:
-        for slot, index in zip(slots, episode_indices(rng, n, size)):
-            slot.reset(index)
-        hidden, starts = net.initial_state(n), torch.ones(n)
-        ended = []
-
-    def snapshot() -> dict[str, Any]:
-        return {
-            "episodes": [(s.index, list(s.actions)) for s in slots],
-            "hidden": hidden,
-            "starts": starts,
-            "ended": ended,
-        }
-
-    while state["phase_update"] < num_updates:
-        update = state["phase_update"] + 1
-        frac = 1.0 - (update - 1.0) / num_updates
-        lr_now, clip_now = frac * args.lr, frac * args.clip
-        for group in optimizer.param_groups:
-            group["lr"] = lr_now
-        # -- rollout ----------------------------------------------------------------------------------------------
-        sketches: dict[int, dict[str, torch.Tensor]] = {}
-        uid_of = [0] * n
-        for e, slot in enumerate(slots):
-            uid_of[e] = len(sketches)
-            sketches[uid_of[e]] = sketch_tensors(slot.obs)
-        net.eval()
-        with torch.no_grad():
-            codes = [net.encode_sketch(sketches[uid_of[e]]) for e in range(n)]
-        buf: dict[str, list] = {k: [] for k in ("obs", "uid", "prev", "start", "action", "logprob", "value", "reward",
-                                                "done", "goal")}  # fmt: skip
-        initial_hidden = hidden.clone()
-        rewards_sum = 0.0
-        with torch.no_grad():
-            for _ in range(steps):
+    with RolloutEnvs(args, net) as envs:
+        if not run.track(optimizer=optimizer, envs=envs):  # a resume inside PPO replays the envs' episodes
+            envs.start(run.rng)
+        slots = envs.slots
+        while progress.phase_update < num_updates:
+            update = progress.phase_update + 1
+            frac = 1.0 - (update - 1.0) / num_updates
+            lr_now, clip_now = frac * args.lr, frac * args.clip
+            for group in optimizer.param_groups:
+                group["lr"] = lr_now
+            # -- rollout ------------------------------------------------------------------------------------------
+            sketches: dict[int, dict[str, torch.Tensor]] = {}
+            uid_of = [0] * n
+            for e, slot in enumerate(slots):
+                uid_of[e] = len(sketches)
+                sketches[uid_of[e]] = sketch_tensors(slot.obs)
+            net.eval()
+            with torch.no_grad():
+                codes = [net.encode_sketch(sketches[uid_of[e]]) for e in range(n)]
+            buf: dict[str, list] = {k: [] for k in ("obs", "uid", "prev", "start", "action", "logprob", "value",
+                                                    "reward", "done", "goal")}  # fmt: skip
+            initial_hidden = envs.hidden.clone()
+            rewards_sum = 0.0
+            with torch.no_grad():
+                for _ in range(steps):
+                    obs = step_tensors([s.obs for s in slots], [s.map for s in slots], config)
+                    prev = torch.tensor([s.prev_action for s in slots])
+                    inputs, _ = net.step_inputs(obs, stack_codes(codes), prev)
+                    logits, value, envs.hidden = net.recurrent(inputs[None], envs.hidden, envs.starts[None])
+                    dist = torch.distributions.Categorical(logits=logits[0])
+                    action = dist.sample()
+                    buf["obs"].append(obs)
+                    buf["uid"].append(torch.tensor(uid_of))
+                    buf["prev"].append(prev)
+                    buf["start"].append(envs.starts.clone())
+                    buf["action"].append(action)
+                    buf["logprob"].append(dist.log_prob(action))
+                    buf["value"].append(value[0])
+                    buf["goal"].append(torch.from_numpy(np.stack([s.info["goal"] for s in slots])))
+                    reward_now, done_now = torch.zeros(n), torch.zeros(n)
+                    for e, slot in enumerate(slots):
+                        reward, done = slot.step(int(action[e]))
+                        reward_now[e], done_now[e] = reward, float(done)
+                        if done:
+                            result = slot.env.measure.result()
+                            envs.ended.append((float(result["success"]), float(result["spl"])))
+                            slot.reset(episode_indices(run.rng, 1, envs.train_size)[0])
+                            uid_of[e] = len(sketches)
+                            sketches[uid_of[e]] = sketch_tensors(slot.obs)
+                            codes[e] = net.encode_sketch(sketches[uid_of[e]])
+                    rewards_sum += float(reward_now.sum())
+                    buf["reward"].append(reward_now)
+                    buf["done"].append(done_now)
+                    envs.starts = done_now
+                    progress.env_steps += n
                 obs = step_tensors([s.obs for s in slots], [s.map for s in slots], config)
-                prev = torch.tensor([s.prev_action for s in slots])
-                inputs, _ = net.step_inputs(obs, stack_codes(codes), prev)
-                logits, value, hidden = net.recurrent(inputs[None], hidden, starts[None])
-                dist = torch.distributions.Categorical(logits=logits[0])
-                action = dist.sample()
-                buf["obs"].append(obs)
-                buf["uid"].append(torch.tensor(uid_of))
-                buf["prev"].append(prev)
-                buf["start"].append(starts.clone())
-                buf["action"].append(action)
-                buf["logprob"].append(dist.log_prob(action))
-                buf["value"].append(value[0])
-                buf["goal"].append(torch.from_numpy(np.stack([s.info["goal"] for s in slots])))
-                reward_now, done_now = torch.zeros(n), torch.zeros(n)
-                for e, slot in enumerate(slots):
-                    reward, done = slot.step(int(action[e]))
-                    reward_now[e], done_now[e] = reward, float(done)
-                    if done:
-                        result = slot.env.measure.result()
-                        ended.append((float(result["success"]), float(result["spl"])))
-                        slot.reset(episode_indices(rng, 1, size)[0])
-                        uid_of[e] = len(sketches)
-                        sketches[uid_of[e]] = sketch_tensors(slot.obs)
-                        codes[e] = net.encode_sketch(sketches[uid_of[e]])
-                rewards_sum += float(reward_now.sum())
-                buf["reward"].append(reward_now)
-                buf["done"].append(done_now)
-                starts = done_now
-                state["env_steps"] += n
-            obs = step_tensors([s.obs for s in slots], [s.map for s in slots], config)
-            inputs, _ = net.step_inputs(obs, stack_codes(codes), torch.tensor([s.prev_action for s in slots]))
-            _, next_value, _ = net.recurrent(inputs[None], hidden, starts[None])
-            next_value = next_value[0]
-        # -- GAE (a step's "done" ends its episode: the next value does not count) ---------------------------------
-        rewards, dones, values = (torch.stack(buf[k]) for k in ("reward", "done", "value"))
-        advantages = torch.zeros_like(rewards)
-        last = torch.zeros(n)
-        for t in reversed(range(steps)):
-            nxt = next_value if t == steps - 1 else values[t + 1]
-            nonterminal = 1.0 - dones[t]
-            delta = rewards[t] + args.gamma * nxt * nonterminal - values[t]
-            last = delta + args.gamma * args.gae_lambda * nonterminal * last
-            advantages[t] = last
-        returns = advantages + values
-        # -- update on whole sequences, minibatches split by env --------------------------------------------------
-        net.train()
-        old_logprob, actions = torch.stack(buf["logprob"]), torch.stack(buf["action"])
-        step_starts, uids, prevs = torch.stack(buf["start"]), torch.stack(buf["uid"]), torch.stack(buf["prev"])
-        goals = torch.stack(buf["goal"])
-        obs_all = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}  # (T, n, ...)
-        envs_per_batch = n // args.minibatches
-        stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "goal_loss": []}
-        for _ in range(args.epochs):
-            order = torch.randperm(n)
-            for mb in range(args.minibatches):
-                envs = order[mb * envs_per_batch : (mb + 1) * envs_per_batch]
-                flat_uid = uids[:, envs].reshape(-1)
-                unique, inverse = torch.unique(flat_uid, return_inverse=True)
-                code = net.encode_sketch(stack_codes([sketches[int(u)] for u in unique]))
-                obs_mb = {k: v[:, envs].reshape(-1, *v.shape[2:]) for k, v in obs_all.items()}
-                inputs, goal = net.step_inputs(obs_mb, {k: v[inverse] for k, v in code.items()},
-                                               prevs[:, envs].reshape(-1))  # fmt: skip
-                logits, value, _ = net.recurrent(inputs.reshape(steps, len(envs), -1), initial_hidden[:, envs],
-                                                 step_starts[:, envs])  # fmt: skip
-                dist = torch.distributions.Categorical(logits=logits)
-                logprob = dist.log_prob(actions[:, envs])
-                ratio = (logprob - old_logprob[:, envs]).exp()
-                adv = advantages[:, envs]
-                adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip_now, 1 + clip_now)).mean()
-                v_loss = 0.5 * (value - returns[:, envs]).pow(2).mean()
-                entropy = dist.entropy().mean()
-                g_loss = goal_loss(goal, goals[:, envs].reshape(-1, 2)) if goal is not None else torch.zeros(())
-                actor_on = 0.0 if update <= args.critic_warmup else 1.0
-                loss = (
-                    actor_on * (pg_loss - args.entropy_coef * entropy)
-                    + args.value_coef * v_loss
-                    + args.goal_coef * g_loss
-                )
-                optimizer.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
-                optimizer.step()
-                for k, v in (
-                    ("policy_loss", pg_loss),
-                    ("value_loss", v_loss),
-                    ("entropy", entropy),
-                    ("goal_loss", g_loss),
-                ):
-                    stats[k].append(v.item())
-        state["phase_update"] = update
-        state["update"] += 1
-        recent = ended[-100:]
-        row = {"phase": "ppo", "update": state["update"], "env_steps": state["env_steps"], "samples": state["samples"],
-               "wall_s": round(time.monotonic() - started, 1), "lr": lr_now,
-               "episodes": len(ended), "success": float(np.mean([s for s, _ in recent])) if recent else "",
-               "spl": float(np.mean([p for _, p in recent])) if recent else "",
-               "mean_reward": rewards_sum / (n * steps),
-               **{k: float(np.mean(v)) for k, v in stats.items()}}  # fmt: skip
-        log.add(**row)
-        print(f"ppo {update}/{num_updates}  steps {state['env_steps']}  success(100) {row['success']}  "
-              f"reward/step {row['mean_reward']:.3f}  {time.monotonic() - started:.0f}s", flush=True)  # fmt: skip
-        save_if_due(snapshot(), optimizer)
-        maybe_halt(optimizer, snapshot())
-    for slot in slots:
-        slot.env.close()
+                inputs, _ = net.step_inputs(obs, stack_codes(codes), torch.tensor([s.prev_action for s in slots]))
+                _, next_value, _ = net.recurrent(inputs[None], envs.hidden, envs.starts[None])
+                next_value = next_value[0]
+            # -- GAE (a step's "done" ends its episode: the next value does not count) -----------------------------
+            rewards, dones, values = (torch.stack(buf[k]) for k in ("reward", "done", "value"))
+            advantages = torch.zeros_like(rewards)
+            last = torch.zeros(n)
+            for t in reversed(range(steps)):
+                nxt = next_value if t == steps - 1 else values[t + 1]
+                nonterminal = 1.0 - dones[t]
+                delta = rewards[t] + args.gamma * nxt * nonterminal - values[t]
+                last = delta + args.gamma * args.gae_lambda * nonterminal * last
+                advantages[t] = last
+            returns = advantages + values
+            # -- update on whole sequences, minibatches split by env ----------------------------------------------
+            net.train()
+            old_logprob, actions = torch.stack(buf["logprob"]), torch.stack(buf["action"])
+            step_starts, uids, prevs = torch.stack(buf["start"]), torch.stack(buf["uid"]), torch.stack(buf["prev"])
+            goals = torch.stack(buf["goal"])
+            obs_all = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}  # (T, n, ...)
+            envs_per_batch = n // args.minibatches
+            stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "goal_loss": []}
+            for _ in range(args.epochs):
+                order = torch.randperm(n)
+                for mb in range(args.minibatches):
+                    batch_envs = order[mb * envs_per_batch : (mb + 1) * envs_per_batch]
+                    flat_uid = uids[:, batch_envs].reshape(-1)
+                    unique, inverse = torch.unique(flat_uid, return_inverse=True)
+                    code = net.encode_sketch(stack_codes([sketches[int(u)] for u in unique]))
+                    obs_mb = {k: v[:, batch_envs].reshape(-1, *v.shape[2:]) for k, v in obs_all.items()}
+                    inputs, goal = net.step_inputs(obs_mb, {k: v[inverse] for k, v in code.items()},
+                                                   prevs[:, batch_envs].reshape(-1))  # fmt: skip
+                    logits, value, _ = net.recurrent(
+                        inputs.reshape(steps, len(batch_envs), -1), initial_hidden[:, batch_envs],
+                        step_starts[:, batch_envs],
+                    )  # fmt: skip
+                    dist = torch.distributions.Categorical(logits=logits)
+                    logprob = dist.log_prob(actions[:, batch_envs])
+                    ratio = (logprob - old_logprob[:, batch_envs]).exp()
+                    adv = advantages[:, batch_envs]
+                    adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+                    pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip_now, 1 + clip_now)).mean()
+                    v_loss = 0.5 * (value - returns[:, batch_envs]).pow(2).mean()
+                    entropy = dist.entropy().mean()
+                    g_loss = (goal_loss(goal, goals[:, batch_envs].reshape(-1, 2)) if goal is not None
+                              else torch.zeros(()))  # fmt: skip
+                    actor_on = 0.0 if update <= args.critic_warmup else 1.0
+                    loss = (
+                        actor_on * (pg_loss - args.entropy_coef * entropy)
+                        + args.value_coef * v_loss
+                        + args.goal_coef * g_loss
+                    )
+                    optimizer.zero_grad()
+                    loss.backward()
+                    torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
+                    optimizer.step()
+                    for k, v in (("policy_loss", pg_loss), ("value_loss", v_loss), ("entropy", entropy),
+                                 ("goal_loss", g_loss)):  # fmt: skip
+                        stats[k].append(v.item())
+            progress.phase_update = update
+            progress.update += 1
+            recent = envs.ended[-100:]
+            row = {"phase": "ppo", "update": progress.update, "env_steps": progress.env_steps,
+                   "samples": progress.samples, "wall_s": round(run.elapsed(), 1), "lr": lr_now,
+                   "episodes": len(envs.ended), "success": float(np.mean([s for s, _ in recent])) if recent else "",
+                   "spl": float(np.mean([p for _, p in recent])) if recent else "",
+                   "mean_reward": rewards_sum / (n * steps),
+                   **{k: float(np.mean(v)) for k, v in stats.items()}}  # fmt: skip
+            run.log.add(**row)
+            print(f"ppo {update}/{num_updates}  steps {progress.env_steps}  success(100) {row['success']}  "
+                  f"reward/step {row['mean_reward']:.3f}  {run.elapsed():.0f}s", flush=True)  # fmt: skip
+            run.tick()
+    run.untrack("optimizer", "envs")
 
 
 def main(argv: list[str] | None = None) -> int:
-    return cli_main(__doc__.split("\n")[0], Args, train, argv, variant={"choices": list(VARIANTS)})
+    return cli_main(__doc__.split("\n")[0], Args, train, argv, skip=NOT_OPTIONS, variant={"choices": list(VARIANTS)})
 
 
 if __name__ == "__main__":
