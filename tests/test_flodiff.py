@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -24,12 +22,10 @@ from skena_baselines.flodiff.agent import (
 )
 from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, scheduler
 from skena_baselines.flodiff.train import Windows
+from skena_baselines.flodiff.train import main as train_main
 
-from skena_bench.cli import main
 from skena_bench.errors import InvalidArgument
-
-REPO = Path(__file__).resolve().parent.parent
-
+from tests.training_fixtures import FLODIFF_TINY, run_main, tiny_run_fixture  # noqa: F401 (the fixture tiny_run)
 
 # -- geometry and the controller ------------------------------------------------------------------------------------
 
@@ -80,18 +76,9 @@ def test_the_condition_steers_the_noise_prediction_and_sampling_is_seeded_and_cl
 # -- the training windows -------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory) -> Path:
-    """Three train episodes of expert demonstrations at the model's sizes (64 px depth, 128 px sketch)."""
-    out = tmp_path_factory.mktemp("flodiff") / "demos"
-    args = ["demos", "collect", "--episodes", "3", "--out", str(out), "--sketch-size", "128", "--quiet"]
-    assert main(args) == 0
-    return out
-
-
-def test_windows_hold_the_past_frames_and_the_experts_next_waypoints_in_the_agents_frame(demos):
+def test_windows_hold_the_past_frames_and_the_experts_next_waypoints_in_the_agents_frame(tiny_run):
     config = FloDiffConfig()
-    windows = Windows(str(demos), config)
+    windows = Windows(str(tiny_run.demos), config)
     lo, hi = int(windows.offsets[1]), int(windows.offsets[2]) - 1  # the second episode
     first = windows.batch(np.array([lo]))
     assert torch.equal(first["depth"][0, 0], first["depth"][0, -1])  # no past at step 0: the frame repeats
@@ -109,39 +96,16 @@ def test_windows_hold_the_past_frames_and_the_experts_next_waypoints_in_the_agen
     assert torch.equal(b["sketch"][0], torch.from_numpy(windows.sketch[1]))
 
 
-def test_windows_refuse_demonstrations_of_another_size(tmp_path):
-    out = tmp_path / "small"
-    assert main(["demos", "collect", "--episodes", "1", "--out", str(out), "--resolution", "32", "--quiet"]) == 0
+def test_windows_refuse_demonstrations_of_another_size(tiny_run):
     with pytest.raises(Exception, match="--resolution 64 --sketch-size 128"):
-        Windows(str(out), FloDiffConfig())
+        Windows(str(tiny_run.small_demos), FloDiffConfig())
 
 
 # -- the trainer ----------------------------------------------------------------------------------------------------
 
-TINY = ["--updates", "6", "--batch-size", "8", "--warmup", "2", "--eval-every", "3", "--holdout", "1"]
 
-
-def trainer(*args: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "skena_baselines.flodiff.train", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)  # a busy machine is slow
-
-
-@pytest.fixture(scope="module")
-def trained(demos, tmp_path_factory) -> tuple[Path, Path]:
-    """(a tiny run, the same run killed after 4 updates and resumed), both finished."""
-    root = tmp_path_factory.mktemp("flodiff-runs")
-    straight, resumed = root / "straight", root / "resumed"
-    done = trainer("--out", str(straight), "--demos", str(demos), *TINY)
-    assert done.returncode == 0, done.stderr
-    part = trainer("--out", str(resumed), "--demos", str(demos), *TINY, "--halt-after-updates", "4")
-    assert part.returncode == 0 and "halted after 4" in part.stdout, part.stderr
-    rest = trainer("--out", str(resumed), "--demos", str(demos), *TINY, "--resume")
-    assert rest.returncode == 0 and "resumed" in rest.stdout, rest.stderr
-    return straight, resumed
-
-
-def test_a_run_killed_and_resumed_ends_with_the_same_weights_and_log(trained):
-    straight, resumed = trained
+def test_a_run_killed_and_resumed_ends_with_the_same_weights_and_log(tiny_run):
+    straight, resumed = tiny_run.flodiff.straight, tiny_run.flodiff.resumed
     for name in ("model.pt", "model.json", "log.csv", "curve.png", "checkpoint.pt"):
         assert (straight / name).is_file(), name
     a = torch.load(straight / "model.pt", weights_only=True)["model"]
@@ -156,21 +120,24 @@ def test_a_run_killed_and_resumed_ends_with_the_same_weights_and_log(trained):
     assert rows[3][-2] != ""  # the held-out losses at every --eval-every updates
 
 
-def test_the_trainer_refuses_to_overwrite_a_run_and_a_resume_with_other_settings(trained, demos):
-    straight, _ = trained
-    again = trainer("--out", str(straight), "--demos", str(demos), *TINY)
-    assert again.returncode == 2 and "already holds a run" in again.stderr
-    other = trainer("--out", str(straight), "--demos", str(demos), *TINY, "--alpha", "0.5", "--resume")
-    assert other.returncode == 2 and "alpha" in other.stderr
+def test_the_trainer_refuses_to_overwrite_a_run_and_a_resume_with_other_settings(tiny_run):
+    straight = tiny_run.flodiff.straight
+    log = (straight / "log.csv").read_bytes()
+    common = ["--out", str(straight), "--demos", str(tiny_run.demos), *FLODIFF_TINY]
+    again = run_main(train_main, *common)
+    assert again.code == 2 and "already holds a run" in again.err
+    other = run_main(train_main, *common, "--alpha", "0.5", "--resume")
+    assert other.code == 2 and "alpha" in other.err
+    assert (straight / "log.csv").read_bytes() == log  # neither touched the run
 
 
 # -- the agent ------------------------------------------------------------------------------------------------------
 
 
-def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_path):
+def test_the_agent_plays_a_trained_checkpoint_through_the_runner(tiny_run, tmp_path):
     from tests.conftest import evaluate
 
-    straight, _ = trained
+    straight = tiny_run.flodiff.straight
     kwargs = {"agent": "flodiff", "checkpoint": str(straight / "model.pt"), "episodes": 1, "renderer": "fast",
               "resolution": None, "record": str(tmp_path / "rec")}  # fmt: skip
     results = evaluate(tmp_path, **kwargs)
@@ -180,11 +147,11 @@ def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_pa
     assert again["episodes"][0]["steps"] == record["steps"]  # sampling is seeded per episode
 
 
-def test_an_exported_checkpoint_is_float16_with_its_stop_rule_and_the_agent_plays_it(trained, tmp_path):
+def test_an_exported_checkpoint_is_float16_with_its_stop_rule_and_the_agent_plays_it(tiny_run, tmp_path):
     from skena_baselines.flodiff.agent import FloDiffAgent
     from skena_baselines.flodiff.export import export
 
-    straight, _ = trained
+    straight = tiny_run.flodiff.straight
     out = export(straight, stop_distance=0.75, replan_every=6, weights=tmp_path / "weights")
     shipped = torch.load(out, weights_only=True)
     trained_model = torch.load(straight / "model.pt", weights_only=True)["model"]
@@ -207,12 +174,12 @@ def observation(pose, size: int = 64, sketch: int = 128) -> dict[str, np.ndarray
     }
 
 
-def test_the_agent_stops_on_its_distance_estimate_and_replans_after_a_blocked_step(trained):
+def test_the_agent_stops_on_its_distance_estimate_and_replans_after_a_blocked_step(tiny_run):
     from skena_bench.agents import EpisodeStart
     from skena_bench.config import TaskConfig
     from skena_bench.core import Episode
 
-    straight, _ = trained
+    straight = tiny_run.flodiff.straight
     agent = FloDiffAgent(checkpoint=str(straight / "model.pt"))
     episode = Episode("e", "s", (0.0, 0.0), 0.0, (3.0, 0.0), 3.0, 3.0)
     start = EpisodeStart(episode_id=episode.episode_id, seed=3, task=TaskConfig())

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import math
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,10 +10,10 @@ import torch
 from skena_baselines.skenavigator.agent import WEIGHTS, CheckpointError, SkeNavigatorAgent
 from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, sketch_to_start_frame
 from skena_baselines.skenavigator.rmd import lattice, ray_descriptors, sketch_obstacles
+from skena_baselines.skenavigator.train import main as train_main
 
-from skena_bench.cli import main
+from tests.training_fixtures import SKENAVIGATOR_TINY, run_main, tiny_run_fixture  # noqa: F401 (the fixture tiny_run)
 
-REPO = Path(__file__).resolve().parent.parent
 CENTRE = 4 * 9 + 4  # the middle keypoint of the 9 x 9 lattice, at (0.5, 0.5)
 EAST, NORTH, WEST, SOUTH = 0, 2, 4, 6  # ray k leaves at 2 pi k / 8, counter-clockwise as displayed
 
@@ -143,51 +140,16 @@ def test_a_model_config_refuses_dagp_without_the_map():
 # -- the trainer ----------------------------------------------------------------------------------------------------
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory) -> Path:
-    """Three train episodes of expert demonstrations at the model's sizes (64 px depth, 128 px sketch)."""
-    out = tmp_path_factory.mktemp("skenav") / "demos"
-    args = ["demos", "collect", "--episodes", "3", "--out", str(out), "--sketch-size", "128", "--quiet"]
-    assert main(args) == 0
-    return out
-
-
-TINY = ["--bc-updates", "2", "--bc-episodes", "2", "--dagger-rounds", "1", "--dagger-episodes", "1",
-        "--dagger-updates", "1", "--dagger-max-steps", "8", "--total-steps", "40", "--num-envs", "2",
-        "--rollout", "10", "--critic-warmup", "1"]  # fmt: skip
-
-
-def trainer(*args: str) -> subprocess.CompletedProcess:
-    command = [sys.executable, "-m", "skena_baselines.skenavigator.train", *args]
-    return subprocess.run(command, capture_output=True, text=True, timeout=900, cwd=REPO)  # a busy machine is slow
-
-
-@pytest.fixture(scope="module")
-def trained(demos, tmp_path_factory) -> tuple[Path, Path]:
-    """(a straight tiny run, the same run halted in each phase and resumed), both finished."""
-    root = tmp_path_factory.mktemp("runs")
-    straight, resumed = root / "straight", root / "resumed"
-    done = trainer("--out", str(straight), "--demos", str(demos), *TINY)
-    assert done.returncode == 0, done.stderr
-    for halt in ("1", "3", "4"):  # in BC, in DAgger, in PPO
-        flag = ["--resume"] if (resumed / "checkpoint.pt").exists() else []
-        part = trainer("--out", str(resumed), "--demos", str(demos), *TINY, "--halt-after-updates", halt, *flag)
-        assert part.returncode == 0 and "halted after" in part.stdout, part.stderr
-    last = trainer("--out", str(resumed), "--demos", str(demos), *TINY, "--resume")
-    assert last.returncode == 0, last.stderr
-    return straight, resumed
-
-
-def test_a_tiny_run_writes_the_model_its_log_and_its_curve(trained):
-    straight, _ = trained
+def test_a_tiny_run_writes_the_model_its_log_and_its_curve(tiny_run):
+    straight = tiny_run.skenavigator.straight
     for name in ("model.pt", "model.json", "log.csv", "curve.png", "checkpoint.pt"):
         assert (straight / name).is_file(), name
     phases = [line.split(",")[0] for line in (straight / "log.csv").read_text().splitlines()[1:]]
     assert phases == ["bc", "bc", "dagger", "ppo", "ppo"]
 
 
-def test_a_run_killed_in_every_phase_and_resumed_ends_with_the_same_weights(trained):
-    straight, resumed = trained
+def test_a_run_killed_in_every_phase_and_resumed_ends_with_the_same_weights(tiny_run):
+    straight, resumed = tiny_run.skenavigator.straight, tiny_run.skenavigator.resumed
     a = torch.load(straight / "model.pt", weights_only=True)["model"]
     b = torch.load(resumed / "model.pt", weights_only=True)["model"]
     assert a.keys() == b.keys()
@@ -197,28 +159,31 @@ def test_a_run_killed_in_every_phase_and_resumed_ends_with_the_same_weights(trai
     assert drop_wall == again
 
 
-def test_the_trainer_refuses_to_overwrite_a_run_and_a_resume_with_other_settings(trained, demos):
-    straight, _ = trained
-    again = trainer("--out", str(straight), "--demos", str(demos), *TINY)
-    assert again.returncode == 2 and "already holds a run" in again.stderr
-    other = trainer("--out", str(straight), "--demos", str(demos), *TINY[:-2], "--critic-warmup", "2", "--resume")
-    assert other.returncode == 2 and "critic_warmup" in other.stderr
+def test_the_trainer_refuses_to_overwrite_a_run_and_a_resume_with_other_settings(tiny_run):
+    straight = tiny_run.skenavigator.straight
+    log = (straight / "log.csv").read_bytes()
+    common = ["--out", str(straight), "--demos", str(tiny_run.demos)]
+    again = run_main(train_main, *common, *SKENAVIGATOR_TINY)
+    assert again.code == 2 and "already holds a run" in again.err
+    other = run_main(train_main, *common, *SKENAVIGATOR_TINY[:-2], "--critic-warmup", "2", "--resume")
+    assert other.code == 2 and "critic_warmup" in other.err
+    assert (straight / "log.csv").read_bytes() == log  # neither touched the run
 
 
-def test_the_trainer_names_demonstrations_of_the_wrong_size(tmp_path):
-    out = tmp_path / "small"
-    assert main(["demos", "collect", "--episodes", "1", "--out", str(out), "--resolution", "32", "--quiet"]) == 0
-    run = trainer("--out", str(tmp_path / "run"), "--demos", str(out), "--bc-updates", "1")
-    assert run.returncode == 2 and "--resolution 64 --sketch-size 128" in run.stderr
+def test_the_trainer_names_demonstrations_of_the_wrong_size(tiny_run, tmp_path):
+    run = run_main(
+        train_main, "--out", str(tmp_path / "run"), "--demos", str(tiny_run.small_demos), "--bc-updates", "1"
+    )
+    assert run.code == 2 and "--resolution 64 --sketch-size 128" in run.err
 
 
 # -- the agent ------------------------------------------------------------------------------------------------------
 
 
-def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_path):
+def test_the_agent_plays_a_trained_checkpoint_through_the_runner(tiny_run, tmp_path):
     from tests.conftest import evaluate
 
-    straight, _ = trained
+    straight = tiny_run.skenavigator.straight
     results = evaluate(tmp_path, agent="skenavigator", checkpoint=str(straight / "model.pt"), episodes=1,
                        renderer="fast", resolution=None)  # fmt: skip
     [record] = results["episodes"]
@@ -229,12 +194,12 @@ def test_the_agent_plays_a_trained_checkpoint_through_the_runner(trained, tmp_pa
     assert again["episodes"][0]["steps"] == record["steps"]  # the policy samples from a per-episode seed
 
 
-def test_an_exported_checkpoint_is_float16_for_its_agent_only(trained, tmp_path):
+def test_an_exported_checkpoint_is_float16_for_its_agent_only(tiny_run, tmp_path):
     from skena_baselines.skenavigator.export import export
 
     from tests.conftest import evaluate
 
-    straight, _ = trained
+    straight = tiny_run.skenavigator.straight
     out = export(straight, "skenavigator", stop_threshold=0.3, weights=tmp_path / "weights")
     shipped = torch.load(out, weights_only=True)
     assert all(v.dtype == torch.float16 for v in shipped["model"].values() if v.is_floating_point())
@@ -246,10 +211,10 @@ def test_an_exported_checkpoint_is_float16_for_its_agent_only(trained, tmp_path)
         export(straight, "skenavigator-depth", weights=tmp_path / "other")
 
 
-def test_an_agent_refuses_a_checkpoint_of_another_variant_or_no_checkpoint(trained, tmp_path):
+def test_an_agent_refuses_a_checkpoint_of_another_variant_or_no_checkpoint(tiny_run, tmp_path):
     from skena_baselines.skenavigator.agent import SkeNavigatorDepthAgent
 
-    straight, _ = trained
+    straight = tiny_run.skenavigator.straight
     with pytest.raises(CheckpointError, match="holds a 'full' model"):
         SkeNavigatorDepthAgent(checkpoint=str(straight / "model.pt"))
     broken = tmp_path / "broken.pt"
