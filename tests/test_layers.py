@@ -12,7 +12,7 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parent.parent / "skena_bench"
 
 LAYERS = [
-    {"__init__", "errors", "config", "core", "metrics", "plotting", "cluster", "options"},
+    {"__init__", "errors", "config", "core", "metrics", "plotting", "cluster", "options", "torch_layers"},
     {"scenes"},
     {"nav", "sim"},
     {"sketch"},
