@@ -7,6 +7,9 @@ VENV ?= .venv
 BIN := $(VENV)/bin
 # A CPU build of torch; a bare `torch` requirement would pull a multi-GB CUDA build.
 TORCH_SPEC ?= torch==2.13.0
+# Where the index pip uses serves a CUDA build under that version: a CPU wheel index for torch alone, e.g.
+# `make demo TORCH_INDEX=<url>` (empty: pip's own index and configuration).
+TORCH_INDEX ?=
 PYTEST_ARGS ?=
 FAST_TIER := not slow and not train and not ray and not browser
 
@@ -14,7 +17,7 @@ FAST_TIER := not slow and not train and not ray and not browser
 
 $(BIN)/skena-bench: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(BIN)/pip install --quiet "$(TORCH_SPEC)"
+	$(BIN)/pip install --quiet $(if $(TORCH_INDEX),--index-url "$(TORCH_INDEX)") "$(TORCH_SPEC)"
 	$(BIN)/pip install --quiet -e ".[test,baselines,ray,mesh,web]"
 	touch $@
 
