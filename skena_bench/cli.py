@@ -251,7 +251,7 @@ def _draw(args: argparse.Namespace) -> int:
         import uvicorn  # noqa: F401
 
         from skena_bench.web.draw import prepare, run_draw
-        from skena_bench.web.play import check_port
+        from skena_bench.web.server import check_port
     except ImportError as exc:
         raise UserError(f"skena-bench draw needs the web extra ({exc.name} is missing): pip install "
                         "skena-bench[web]") from None  # fmt: skip

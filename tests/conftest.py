@@ -34,6 +34,7 @@ TIERS: dict[str, set[str]] = {
     "ray": {"test_ray_backend.py"},
     "browser": {"test_browser.py"},
     "slow": {
+        "test_behaviour.py",
         "test_agent_isolation.py::test_warm_up_is_timed_as_start_up_not_as_the_first_step",
         "test_demos.py::test_two_collections_are_byte_identical_whatever_the_workers",
         "test_draw.py::test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings",

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy import ndimage
 
-from skena_bench.dataset import store
+from skena_bench.dataset import scene_sources, store
 from skena_bench.scenes import ApartmentConfig, Box, Mesh, NavGrid, Room, Scene, generate_apartment
 from skena_bench.scenes.procedural import ROOM_TYPES
 from tests.conftest import cube_mesh_scene
@@ -135,7 +135,7 @@ def test_dataset_scene_is_the_same_from_an_empty_and_a_warm_cache(tmp_path, monk
     def no_generation(seed):
         raise AssertionError(f"scene seed {seed} regenerated although it is cached")
 
-    monkeypatch.setattr(store, "generate_apartment", no_generation)
+    monkeypatch.setattr(scene_sources, "generate_apartment", no_generation)
     cached = [store.Dataset().scene(s) for s in scene_ids]
     for a, b in zip(fresh, cached):
         assert a is not b and a.content_hash() == b.content_hash()
