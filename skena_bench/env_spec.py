@@ -135,6 +135,16 @@ class EnvSpec:
     constraints: EpisodeConstraints | None = setting(None, option=False)
     """What makes a fresh episode valid (None: ``EpisodeConstraints()``)."""
 
+    def check_in_option_words(self, error: type[Exception], no_split: str | None = None) -> None:
+        """``EnvSpec``'s checks for a config derived from it, raised as ``error`` in command-line words
+        (``--resolution 16``); ``no_split``: the message when the config needs a split and has none."""
+        try:
+            EnvSpec.__post_init__(self)
+        except SettingError as exc:
+            raise error(exc.option_message) from None
+        if no_split is not None and self.split is None:
+            raise error(no_split)
+
     def __post_init__(self) -> None:
         if self.split is not None:
             object.__setattr__(self, "split", Split(self.split))

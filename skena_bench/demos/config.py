@@ -7,7 +7,7 @@ from typing import Any
 
 from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.splits import Split
-from skena_bench.env_spec import EnvSpec, SettingError
+from skena_bench.env_spec import EnvSpec
 from skena_bench.errors import InvalidArgument
 
 NOT_COLLECTED = ("sketch_shuffle", "user_sketches", "reward", "expert_labels")
@@ -45,12 +45,7 @@ class DemoConfig(EnvSpec):
     """Replace a collection already in ``out``."""
 
     def __post_init__(self) -> None:
-        try:
-            super().__post_init__()
-        except SettingError as exc:  # the same check, said in the words of the command line
-            raise InvalidArgument(exc.option_message) from None
-        if self.split is None:
-            raise InvalidArgument("a collection needs --split; give train or a val split")
+        self.check_in_option_words(InvalidArgument, no_split="a collection needs --split; give train or a val split")
         for name in NOT_COLLECTED:
             if getattr(self, name) != getattr(EnvSpec(), name):
                 raise InvalidArgument(f"{name}={getattr(self, name)!r}: a collection of demonstrations does not "

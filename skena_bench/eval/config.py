@@ -11,7 +11,7 @@ from typing import Any
 
 from skena_bench.cluster import check_address
 from skena_bench.dataset.splits import Split
-from skena_bench.env_spec import EnvSpec, SettingError, identity, setting
+from skena_bench.env_spec import EnvSpec, identity, setting
 from skena_bench.errors import RunError
 
 
@@ -62,12 +62,9 @@ class EvalConfig(EnvSpec):
     or HOST:PORT of its head (unset: a Ray local to this run, with --workers CPUs)."""
 
     def __post_init__(self) -> None:
-        try:
-            super().__post_init__()
-        except SettingError as exc:  # the same check, said in the words of the command line
-            raise RunError(exc.option_message) from None
-        if self.split is None:
-            raise RunError("an evaluation needs --split; give a val split, e.g. val_unseen_high")
+        self.check_in_option_words(
+            RunError, no_split="an evaluation needs --split; give a val split, e.g. val_unseen_high"
+        )
         if isinstance(self.resolution, tuple):
             raise RunError(f"--resolution {self.resolution}: an evaluation records one square resolution; give a "
                            "whole number of pixels, e.g. 128")  # fmt: skip
