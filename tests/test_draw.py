@@ -113,6 +113,7 @@ class SeesInk:
 def test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings(tmp_path):
     from skena_bench.eval.leaderboard import write_leaderboard
     from skena_bench.eval.runner import EvalConfig, RunError, run_eval
+    from skena_bench.sketch.user import stored_user_sketches
     from skena_bench.web.draw import save
 
     store = tmp_path / "drawn"
@@ -128,6 +129,8 @@ def test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings
     assert all(r["steps"] == 1 and r["called_stop"] for r in results["episodes"])  # each saw its drawing
     block = results["run"]["user_sketches"]
     assert block["store"] == str(store) and block["episodes"] == 2 and len(block["sha256"]) == 64
+    stored = stored_user_sketches(store, SPLIT)  # each record names the drawing it was shown
+    assert [r["sketch_sha256"] for r in results["episodes"]] == [stored[r["episode_id"]] for r in results["episodes"]]
     shipped = run_eval(EvalConfig(agent=f"{agent}:SeesInk", split=SPLIT, episodes=1, resolution=32,
                                   out=str(tmp_path / "shipped.json")), progress=False)[0]  # fmt: skip
     assert shipped["episodes"][0]["steps"] > 1  # the shipped sketch has a blank corner

@@ -170,9 +170,9 @@ def shown_sketch_sha256(env: SkeNaEnv) -> str | None:
     ``user_sketches``, else the split's file of the episode whose sketch was shown (another one under the
     sketch-shuffle control); None where no file was shown (fresh or train episodes)."""
     if env.user_sketches is not None:
-        from skena_bench.sketch.user import stored_user_sketches
+        from skena_bench.sketch.user import user_sketch_sha256
 
-        return stored_user_sketches(env.user_sketches, env.split).get(env.episode.episode_id)
+        return user_sketch_sha256(env.user_sketches, env.split, env.episode.episode_id)
     shown = env.sketch_episode or env.episode
     if env.dataset is None or shown is None or "sketch_file" not in shown.info:
         return None

@@ -12,7 +12,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from skena_bench.core import file_stem
+from skena_bench.core import file_stem, sha256_file
 from skena_bench.errors import UserError
 from skena_bench.sketch.markers import GOAL_COLOR, START_COLOR
 
@@ -202,8 +202,6 @@ def import_user_sketch(
 
 def stored_user_sketches(store: str | Path, split: str) -> dict[str, str]:
     """{episode id: sha256 of its stored sketch image} for every user sketch of ``split`` in ``store``."""
-    import hashlib
-
     found = {}
     folder = Path(store) / split
     for meta_path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
@@ -216,8 +214,19 @@ def stored_user_sketches(store: str | Path, split: str) -> dict[str, str]:
         image = meta_path.parent / meta["sketch_file"]
         if not image.is_file():
             raise MarkerError(f"user sketch image for {meta['episode_id']} is missing beside {meta_path}")
-        found[meta["episode_id"]] = hashlib.sha256(image.read_bytes()).hexdigest()
+        found[meta["episode_id"]] = sha256_file(image)
     return found
+
+
+def user_sketch_sha256(store: str | Path, split: str, episode_id: str) -> str | None:
+    """sha256 of the stored sketch image of one episode, as ``stored_user_sketches`` gives it (None: none stored).
+
+    Reads that episode's metadata and image only; call it for an episode ``load_user_sketch`` has read (which
+    says what is wrong with an unreadable one)."""
+    meta_path = Path(store) / split / f"{file_stem(episode_id)}.json"
+    if not meta_path.is_file():
+        return None
+    return sha256_file(meta_path.parent / json.loads(meta_path.read_text())["sketch_file"])
 
 
 def load_user_sketch(store: str | Path, split: str, episode_id: str) -> tuple[np.ndarray, dict] | None:
