@@ -11,7 +11,6 @@ supervising process can read, so timeouts and dead workers are recorded per epis
 from __future__ import annotations
 
 import dataclasses
-import math
 import os
 import time
 import traceback
@@ -310,20 +309,6 @@ def start_agent(config: EvalConfig, env: SkeNaEnv, progress: EpisodeProgress) ->
     agent = AgentProcess(config.agent, config.checkpoint, config.init_timeout, warmup=warmup)
     progress.agent_group = agent.pgid
     return agent, dataclasses.replace(agent.info, privileged=False)  # the registry's word, not the agent's
-
-
-def record_mismatch(record: dict[str, Any], episode: Any, index: int, seed: int) -> str | None:
-    """How a record disagrees with split episode ``index`` (its id, scene and d0) or the run's seed for it."""
-    if record.get("episode_id") != episode.episode_id:
-        return f"index {index} is episode {episode.episode_id!r}, the line says {record.get('episode_id')!r}"
-    if record.get("scene_id") != episode.scene_id:
-        return f"episode {episode.episode_id} is in scene {episode.scene_id!r}, it says {record.get('scene_id')!r}"
-    d0 = record.get("geodesic_distance")
-    if not isinstance(d0, float) or not math.isclose(d0, episode.geodesic_distance, rel_tol=1e-9, abs_tol=1e-9):
-        return f"episode {episode.episode_id} has d0 {episode.geodesic_distance!r} m, the line says {d0!r}"
-    if record.get("seed") != seed:
-        return f"episode {episode.episode_id} is played with seed {seed}, the line says {record.get('seed')!r}"
-    return None
 
 
 def aborted_record(episode, index: int, seed: int, progress: EpisodeProgress, task: TaskConfig, reason: str):

@@ -54,6 +54,7 @@ from skena_bench.eval.schema import (
     SchemaError,
     load_results,
     recompute_aggregates,
+    record_mismatch,
 )
 
 METRICS = (("success", "SR"), ("spl", "SPL"), ("soft_spl", "SoftSPL"), ("soft_spl_paper", "SoftSPL-paper"),
@@ -353,14 +354,9 @@ def dataset_problems(r: ResultsFile, facts: SplitFacts) -> tuple[str | None, str
         where, index = _where(i, record), record["index"]
         if index >= n:
             return f"{where}: index {index} is outside {split}'s 0..{n - 1}", None
-        truth = facts.episodes[index]
-        if record["episode_id"] != truth.episode_id:
-            return f"{where}: index {index} of {split} is episode {truth.episode_id!r}", None
-        if record["scene_id"] != truth.scene_id:
-            return f"{where}: scene_id {_clip(repr(record['scene_id']), 40)}; the episode is in {truth.scene_id}", None
-        d0 = record["geodesic_distance"]
-        if not math.isclose(d0, truth.geodesic_distance, rel_tol=D0_REL_TOLERANCE):
-            return f"{where}: geodesic_distance (d0) {d0!r}; the dataset's is {truth.geodesic_distance!r}", None
+        problem = record_mismatch(record, facts.episodes[index], index, d0_rel_tol=D0_REL_TOLERANCE, d0_abs_tol=0.0)
+        if problem:
+            return f"{where}: {problem} in {split}", None
         if expected is None:
             continue
         if record["sketch_sha256"] is None:

@@ -37,7 +37,6 @@ from skena_bench.errors import RunError, RunInterrupted, UserError
 from skena_bench.eval.agent_process import AgentProcess
 from skena_bench.eval.backends import Backend, make_backend
 from skena_bench.eval.config import EvalConfig
-from skena_bench.eval.episodes import record_mismatch
 from skena_bench.eval.schema import (
     SCHEMA_VERSION,
     AgentBlock,
@@ -48,6 +47,7 @@ from skena_bench.eval.schema import (
     RunBlock,
     TaskBlock,
     recompute_aggregates,
+    record_mismatch,
     validate,
 )
 from skena_bench.eval.sidecar import (

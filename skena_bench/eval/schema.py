@@ -375,6 +375,31 @@ def _claim_problem(claimed: Any, truth: Any, where: str) -> str | None:
     return None if agrees else f"{where} claims {claimed!r} but the episode records give {truth!r}"
 
 
+def record_mismatch(
+    record: Mapping[str, Any],
+    episode: Any,
+    index: int,
+    seed: int | None = None,
+    d0_rel_tol: float = 1e-9,
+    d0_abs_tol: float = 1e-9,
+) -> str | None:
+    """How a record disagrees with split episode ``index`` (``episode``: its id, scene and d0) or, when ``seed`` is
+    given, with the seed the run plays it with; None when it agrees. The runner checks its sidecar's lines with it,
+    the leaderboard a file's records (at the dataset's stored precision, ``d0_rel_tol``)."""
+    if record.get("episode_id") != episode.episode_id:
+        return f"index {index} is episode {episode.episode_id!r}, not {_clip(repr(record.get('episode_id')), 40)}"
+    if record.get("scene_id") != episode.scene_id:
+        return (f"scene_id {_clip(repr(record.get('scene_id')), 40)}; episode {episode.episode_id} is in "
+                f"{episode.scene_id}")  # fmt: skip
+    d0 = record.get("geodesic_distance")
+    truth = episode.geodesic_distance
+    if not isinstance(d0, float) or not math.isclose(d0, truth, rel_tol=d0_rel_tol, abs_tol=d0_abs_tol):
+        return f"geodesic_distance (d0) {d0!r}; the dataset's is {truth!r}"
+    if seed is not None and record.get("seed") != seed:
+        return f"seed {record.get('seed')!r}; episode {episode.episode_id} is played with seed {seed}"
+    return None
+
+
 def recompute_aggregates(records: list[EpisodeRecord]) -> Aggregates:
     """The aggregates the episode records give: ``metrics.aggregate`` plus the count of records with an error."""
     truth = metrics.aggregate(records)

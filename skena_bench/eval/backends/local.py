@@ -18,7 +18,8 @@ from skena_bench.config import TaskConfig
 from skena_bench.errors import RunError, UserError
 from skena_bench.eval.agent_process import blas_threads, describe_exit, die_with_parent, kill_group
 from skena_bench.eval.config import EvalConfig
-from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota, record_mismatch
+from skena_bench.eval.episodes import EpisodeProgress, aborted_record, play_quota
+from skena_bench.eval.schema import record_mismatch
 from skena_bench.eval.sidecar import SidecarChanged, SidecarTail, append_line
 
 FATAL_EXIT = 70
