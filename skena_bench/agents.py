@@ -88,6 +88,27 @@ class Agent(Protocol):
         """The next action: 0 STOP, 1 MOVE_FORWARD, 2 TURN_LEFT, 3 TURN_RIGHT."""
 
 
+class BatchedAgent(Agent, Protocol):
+    """An agent that plays K episodes at once (``skena-bench eval --batch K``): optional, for agents whose cost is
+    per call (a network run over a batch costs little more than over one observation).
+
+    Each worker plays K episodes in lockstep, in numbered slots 0..K-1; when one ends, its slot gets the next
+    episode of the worker's quota. ``batch_size`` (optional) is the K the agent declares, the run's default.
+    ``trace(slot)`` replaces ``trace()`` (see ``Agent``). The records must not depend on K: answer each slot as if it
+    were alone (its own generator, seeded by its ``EpisodeStart``). An agent with only ``reset`` / ``act`` is played
+    one instance per slot, so ``--batch`` works for it too (``skena_bench.eval.batching``). An exception in
+    ``act_batch`` fails every episode in the batch; an invalid action fails its own episode.
+    """
+
+    batch_size: int
+
+    def reset_batch(self, starts: dict[int, EpisodeStart]) -> None:
+        """Episodes begin in the slots of ``starts``; every other slot keeps its episode."""
+
+    def act_batch(self, observations: dict[int, dict[str, Any]]) -> list[int]:
+        """One action per entry of ``observations`` (slot -> observation, the running slots only), in its order."""
+
+
 IDENTITY_FIELDS = ("name", "version", "checkpoint_sha256")
 """What an agent is, as the keys of a results file's agent block: its name, the version it declares and the sha256 of
 its weights (with the task version and the dataset hash, the leaderboard's row). An agent whose behaviour changes

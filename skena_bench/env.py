@@ -116,9 +116,9 @@ class SkeNaEnv(gym.Env):
         """With ``sketch_shuffle``: episode ``i`` of the split shows the sketch of episode ``sketch_permutation[i]``."""
         self.train_sketch_replacements = 0
         """Train episodes replaced because their sketch failed the quality checks (counted, never raised)."""
-        self._worlds = WorldCache(spec.renderer, self.task)
+        self.worlds = WorldCache(spec.renderer, self.task)
         self._geodesics = GeodesicCache()
-        self._context = SourceContext(self.task, spec.sketch_style, self._worlds.world, self._geodesics)
+        self._context = SourceContext(self.task, spec.sketch_style, self.worlds.world, self._geodesics)
         self._wants_expert = self.expert_labels or self.reward_config.needs_expert
         self.observation_space = observation_space(self.task)
         self.action_space = spaces.Discrete(4)
@@ -168,7 +168,7 @@ class SkeNaEnv(gym.Env):
         options = options or {}
         handout = reset_source(self.source, options).next_episode(self.np_random, options, self._context)
         self.train_sketch_replacements += handout.replaced
-        self.world, self.renderer = self._worlds.pair(handout.scene)
+        self.world, self.renderer = self.worlds.pair(handout.scene)
         episode, self.scene = handout.episode, self.world.scene
         self.episode, self.sketch_episode, self._sketch_obs = episode, handout.sketch_episode, handout.sketch
         t = self.task
@@ -333,5 +333,5 @@ class SkeNaEnv(gym.Env):
 
     def close(self) -> None:
         """Free every kept world and renderer (a later reset builds them again)."""
-        self._worlds.close()
+        self.worlds.close()
         self.world = self.renderer = self.scene = None

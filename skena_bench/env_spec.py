@@ -212,7 +212,7 @@ class EnvSpec:
                 f"sketch_size={self.sketch_size!r}; give an integer number of pixels (e.g. 256)",
                 f"--sketch-size {self.sketch_size!r}: give a whole number of pixels, e.g. 256",
             )
-        cls = renderer_class(self.renderer)
+        cls = renderer_class(self._renderer_to_check())
         if self.rgb and not cls.supports_rgb:
             with_rgb = [name for name in RENDERERS if renderer_class(name).supports_rgb]
             raise SettingError(
@@ -227,6 +227,11 @@ class EnvSpec:
             raise SettingError(
                 str(exc), f"--resolution {self.resolution} / --sketch-size {self.sketch_size}: {exc}"
             ) from None
+
+    def _renderer_to_check(self) -> str:
+        """The renderer whose abilities the checks hold the settings to (a config that chooses it later says
+        which stands in)."""
+        return self.renderer
 
     def task_config(self) -> TaskConfig:
         """The task the env runs: ``task`` (default ``TaskConfig()``) with this spec's camera, sketch and odometry."""

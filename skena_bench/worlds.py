@@ -22,6 +22,8 @@ class WorldCache:
         self.renderer, self.task = renderer, task
         self.renderer_class = renderer_class(renderer)
         self.kept: OrderedDict[str, tuple[World, Renderer]] = OrderedDict()
+        self.limit = WORLDS_KEPT
+        """Pairs kept (a worker's lockstep envs keep fewer: they move through the same scenes together)."""
 
     def pair(self, scene: Scene) -> tuple[World, Renderer]:
         """``scene``'s world and renderer, built unless kept; a scene the renderer cannot draw is refused first."""
@@ -29,7 +31,7 @@ class WorldCache:
         if key not in self.kept:
             self.renderer_class.check_scene(scene)
             evicted = None
-            if len(self.kept) >= WORLDS_KEPT:  # the least recently used pair gives up its PyBullet client
+            if len(self.kept) >= self.limit:  # the least recently used pair gives up its PyBullet client
                 evicted, old_renderer = self.kept.popitem(last=False)[1]
                 old_renderer.close()
             cls = self.renderer_class

@@ -162,7 +162,7 @@ def test_what_an_agent_forks_ends_with_the_run(tmp_path):
             def act(self, obs):
                 return 0
     """)  # fmt: skip
-    evaluate(tmp_path, agent=path, episodes=2)
+    evaluate(tmp_path, agent=path, episodes=2, workers=1)
     forked = [int(p) for p in pids.read_text().split()]
     assert len(forked) == 3  # the warm-up's reset and two episodes'
     deadline = time.time() + 10

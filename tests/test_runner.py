@@ -174,7 +174,7 @@ def test_agent_errors_are_recorded_and_the_run_goes_on(tmp_path, capsys):
             "--quiet", "--out", str(tmp_path / "cli.json")]  # fmt: skip
     assert main(args) == 3
     with pytest.raises(RunError, match="(?s)fail-fast.*--resume"):
-        evaluate(tmp_path, "ff.json", agent=f"{path}:Flaky", episodes=3, fail_fast=True)
+        evaluate(tmp_path, "ff.json", agent=f"{path}:Flaky", episodes=3, fail_fast=True, workers=1)
     assert len(sidecar_path(tmp_path / "ff.json").read_text().splitlines()) == 3  # header + 2 finished kept
 
 

@@ -33,6 +33,8 @@ class SceneSource(Protocol):
     """The source's name in ``SCENE_SOURCES``, as a manifest's scene entry implies it (``SceneEntry.source``)."""
     dataset_name: ClassVar[str]
     """The name of a dataset built on this source's scenes."""
+    boxes_only: ClassVar[bool]
+    """Whether its scenes are made of vertical boxes only (what the fast renderer draws: ``eval --renderer auto``)."""
 
     def count(self) -> int | None:
         """How many scenes the source holds (None: as many as there are numbers)."""
@@ -58,6 +60,7 @@ class ProceduralScenes:
 
     kind: ClassVar[str] = "procedural"
     dataset_name: ClassVar[str] = DATASET_NAME
+    boxes_only: ClassVar[bool] = True
 
     def count(self) -> int | None:
         return None
@@ -92,6 +95,7 @@ class ImportedScenes:
     """The folder of scene files (unused when restoring, which reads the dataset's copies)."""
     kind: ClassVar[str] = "imported"
     dataset_name: ClassVar[str] = IMPORTED_DATASET_NAME
+    boxes_only: ClassVar[bool] = False
 
     def files(self) -> list[Path]:
         """The folder's scene files in build order (sorted by name)."""

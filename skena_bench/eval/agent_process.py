@@ -2,10 +2,12 @@
 
 The runner never lets an unprivileged agent share a process with the env. ``AgentProcess`` starts the agent's
 process (multiprocessing spawn, so it inherits no memory of its parent), imports and builds the agent there and
-warms it up, all under one timeout (``--init-timeout``); then every ``reset``, ``act`` and ``trace`` is a message
-over a pipe. What the agent can reach is what was sent: the ``EpisodeStart`` (episode id, seed, task config) and
-the observation's arrays. An exception in the agent comes back as its text; an agent that ends its process is
-noticed at once (``AgentDied``), as is one that never answers (the runner's step timeout).
+warms it up, all under one timeout (``--init-timeout``); then every ``reset_batch``, ``act_batch`` and ``trace`` is
+a message over a pipe, for the K episodes (slots) the worker plays in lockstep (an agent that is not batched is
+played one instance per slot: ``skena_bench.eval.batching``). What the agent can reach is what was sent: the
+``EpisodeStart`` (episode id, seed, task config) and the observation's arrays. An exception in the agent comes
+back as its text, per slot; an agent that ends its process is noticed at once (``AgentDied``), as is one that
+never answers (the runner's step timeout).
 
 The agent's process leads a process group of its own and dies with its parent (Linux), and ``close`` kills the
 whole group, so whatever the agent forked ends with it.
@@ -28,15 +30,14 @@ import time
 import traceback
 from collections.abc import Iterator
 from contextlib import contextmanager, suppress
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from gymnasium import spaces
 
 from skena_bench.agents import AgentInfo, EpisodeStart, make_agent
-from skena_bench.core import as_action
 from skena_bench.errors import RunError, UserError
+from skena_bench.eval.batching import Reply, batched, declared_batch
 
 POLL = 0.05
 """Seconds between looks at whether the agent's process is still alive while waiting for its answer."""
@@ -60,16 +61,6 @@ class AgentCallError(Exception):
 
 class AgentDied(AgentCallError):
     """The agent's process ended while it was being asked for something."""
-
-
-@dataclass(frozen=True)
-class InvalidAction:
-    """What an agent returned that is not an action, as its repr (the value itself stays in its process)."""
-
-    text: str
-
-    def __repr__(self) -> str:
-        return self.text
 
 
 def describe_exit(code: int | None) -> str:
@@ -131,7 +122,7 @@ def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
 
-def _warm_up(agent: Any, warmup: tuple[EpisodeStart, dict[str, np.ndarray]] | None) -> None:
+def _warm_up(agent: Any, player: Any, warmup: tuple[EpisodeStart, dict[str, np.ndarray]] | None) -> None:
     own = getattr(agent, "warmup", None)
     if warmup is None or own is False:
         return
@@ -139,24 +130,18 @@ def _warm_up(agent: Any, warmup: tuple[EpisodeStart, dict[str, np.ndarray]] | No
     if callable(own):
         own(start, observation)
         return
-    try:
-        agent.reset(start)
-        agent.act(observation)
-    except Exception:  # noqa: BLE001 - a blank observation may mean nothing to it; the episodes will tell
-        pass
+    # errors come back as replies and are dropped: a blank observation may mean nothing to it; the episodes will tell
+    player.reset_batch({0: start})
+    player.act_batch({0: observation})
 
 
-def _answer(agent: Any, kind: str, payload: Any) -> tuple[str, Any]:
-    if kind == "reset":
-        agent.reset(payload)
-        return "ok", None
-    if kind == "act":
-        action = agent.act(payload)
-        value = as_action(action)
-        return ("ok", value) if value is not None else ("invalid", repr(action)[:200])
+def _answer(player: Any, kind: str, payload: Any) -> tuple[str, Any]:
+    if kind == "reset_batch":
+        return "ok", player.reset_batch(payload)
+    if kind == "act_batch":
+        return "ok", player.act_batch(payload)
     if kind == "trace":
-        trace = getattr(agent, "trace", None)
-        return "ok", trace() if callable(trace) else None
+        return "ok", player.trace(payload)
     raise ValueError(f"unknown request {kind!r}")
 
 
@@ -167,18 +152,20 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is for the runner, which then ends this process
     try:
         agent, info = make_agent(spec, checkpoint)
+        player = batched(agent, lambda: make_agent(spec, checkpoint)[0])
         wants = {
             "resolution": getattr(agent, "resolution", None),
             "sketch_size": getattr(agent, "sketch_size", None),
             "rgb": bool(getattr(agent, "rgb", False)),
+            "batch_size": declared_batch(agent),
         }
-        _warm_up(agent, warmup)
+        _warm_up(agent, player, warmup)
         conn.send(("ready", (info, wants)))
     except BaseException as exc:  # noqa: BLE001 - an agent's SystemExit or KeyboardInterrupt is its error too
         user = isinstance(exc, UserError)
         conn.send(("error", str(exc) if user else f"{_one_line(exc)} (at {_where(exc)})"))
         return
-    constant: dict[str, Any] = {}
+    constant: dict[int, dict[str, Any]] = {}  # per slot, the arrays that stay the same through its episode
     while True:
         try:
             kind, payload = conn.recv()
@@ -186,13 +173,16 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
             return
         if kind == "close":
             return
-        if kind == "act":  # the arrays that stay the same through an episode are sent once, at its first step
-            constant = {**constant, **payload.pop(SAME)} if SAME in payload else constant
-            payload = {**payload, **constant}
-        elif kind == "reset":
-            constant = {}
+        if kind == "act_batch":  # the arrays that stay the same through an episode are sent once, at its first step
+            for slot, observation in payload.items():
+                if SAME in observation:
+                    constant[slot] = {**constant.get(slot, {}), **observation.pop(SAME)}
+                payload[slot] = {**observation, **constant.get(slot, {})}
+        elif kind == "reset_batch":
+            for slot in payload:
+                constant.pop(slot, None)
         try:
-            reply = _answer(agent, kind, payload)
+            reply = _answer(player, kind, payload)
         except BaseException as exc:  # noqa: BLE001 - as above
             reply = ("error", f"{_one_line(exc)}\n{traceback.format_exc(limit=4)}")
         try:
@@ -208,7 +198,7 @@ def _where(exc: BaseException) -> str:
 
 
 class AgentProcess:
-    """An agent played in a process of its own; the same ``reset`` / ``act`` / ``trace`` as the agent itself.
+    """An agent played in a process of its own, through the batched calls of ``skena_bench.eval.batching``.
 
     ``warmup`` is the (start, observation) of the warm-up (None: none, as when only the agent's description is
     wanted). ``init_timeout`` bounds import, construction and warm-up together (None or 0: no limit).
@@ -230,7 +220,7 @@ class AgentProcess:
         with blas_threads(1):
             self.process.start()
         child.close()
-        self._sent: dict[str, Any] = {}
+        self._sent: dict[int, dict[str, Any]] = {}
         try:
             kind, payload = self._receive(init_timeout, "being created")
         except AgentDied as exc:
@@ -284,28 +274,35 @@ class AgentProcess:
         reply, value = self._receive(None, doing)
         if reply == "error":
             raise AgentCallError(value)
-        return InvalidAction(value) if reply == "invalid" else value
+        return value
 
-    def reset(self, start: EpisodeStart) -> None:
-        self._sent = {}  # arrays of the last episode may be freed and their ids reused
-        self._call("reset", start, "in reset()")
+    def reset_batch(self, starts: dict[int, EpisodeStart]) -> list[Reply]:
+        """Episodes begin in the slots of ``starts``; a reply per slot (``skena_bench.eval.batching``)."""
+        for slot in starts:  # arrays of the slot's last episode may be freed and their ids reused
+            self._sent.pop(slot, None)
+        return self._call("reset_batch", starts, "in reset()")
 
-    def act(self, observation: dict[str, Any]) -> Any:
-        """The agent's action for ``observation``. The sketch and its markers are the same arrays at every step of
-        an episode: they cross the pipe at its first step, and again only if the env hands other arrays."""
-        message, constant = dict(observation), {}
-        for key in CONSTANT_KEYS:
-            if key in message:
-                value = message.pop(key)
-                if self._sent.get(key) is not value:
-                    constant[key] = value
-        if constant:
-            message[SAME] = constant
-            self._sent.update(constant)
-        return self._call("act", message, "in act()")
+    def act_batch(self, observations: dict[int, dict[str, Any]]) -> list[Reply]:
+        """A reply per slot (an action, or why there is none) for ``observations``. The sketch and its markers are
+        the same arrays at every step of an episode: they cross the pipe at its first step, and again only if the
+        env hands other arrays."""
+        messages = {}
+        for slot, observation in observations.items():
+            message, constant, sent = dict(observation), {}, self._sent.setdefault(slot, {})
+            for key in CONSTANT_KEYS:
+                if key in message:
+                    value = message.pop(key)
+                    if sent.get(key) is not value:
+                        constant[key] = value
+            if constant:
+                message[SAME] = constant
+                sent.update(constant)
+            messages[slot] = message
+        return self._call("act_batch", messages, "in act()")
 
-    def trace(self) -> Any:
-        return self._call("trace", None, "in trace()")
+    def trace(self, slot: int = 0) -> Any:
+        """What the agent's optional ``trace`` gives for the episode that just ended in ``slot``."""
+        return self._call("trace", slot, "in trace()")
 
     def close(self) -> None:
         """End the agent's process and everything it started."""

@@ -5,14 +5,20 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from skena_bench.cluster import check_address
+from skena_bench.dataset.scene_sources import SCENE_SOURCES
 from skena_bench.dataset.splits import Split
 from skena_bench.env_spec import EnvSpec, identity, setting
-from skena_bench.errors import RunError
+from skena_bench.errors import InvalidArgument, RunError
+from skena_bench.sim.renderer import renderer_class
+
+AUTO = "auto"
+"""``--renderer auto``: the run picks the renderer (``auto_renderer``)."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -21,14 +27,23 @@ class EvalConfig(EnvSpec):
     config is made) and the run's own (``check``). ``identity`` is what a resumed run must share with the one it
     continues: the fields marked ``setting(identity=True)``."""
 
+    renderer: str = setting("auto", identity=True)
+    """Depth renderer: auto (the fastest validated for the split's scenes: fast where they are made of boxes,
+    embree for meshes, tiny without embreex or where the agent reads RGB), or one by name: tiny (PyBullet CPU, the
+    reference), fast (column ray caster, depth only), egl (PyBullet GPU), embree (Embree CPU, RGB-D). The file
+    records the one used."""
     agent: str = setting(identity=True)
     """Registered name, ``package.module:Class`` or ``path/to/file.py:Class``."""
     split: Split = setting(identity=True)
     """A val split (or ``train``, if materialised)."""
     episodes: int | None = setting(None, identity=True)
     """Evaluate the split's first N episodes in its fixed order (None: all)."""
-    workers: int = 1
-    """Worker processes (agents always run in a worker, also with 1)."""
+    workers: int | None = None
+    """Worker processes (agents always run in a worker, also with 1). Unset: the machine's cores."""
+    batch: int | None = None
+    """Episodes each worker plays at once, in lockstep: the agent is asked for all their actions in one call (an
+    agent without act_batch is played one instance per episode). Unset: the batch the agent declares, else 1. The
+    records are the same for any batch."""
     seed: int = setting(0, identity=True)
     """Episode ``i`` gives the agent seed ``seed + i`` (non-negative)."""
     out: str | None = None
@@ -69,6 +84,9 @@ class EvalConfig(EnvSpec):
             raise RunError(f"--resolution {self.resolution}: an evaluation records one square resolution; give a "
                            "whole number of pixels, e.g. 128")  # fmt: skip
 
+    def _renderer_to_check(self) -> str:
+        return "tiny" if self.renderer == AUTO else self.renderer  # tiny draws every scene, depth and RGB
+
     def results_path(self) -> Path:
         """Where the results file goes (a sketch-shuffle control's default name ends in ``_sketch-shuffle``)."""
         if self.out:
@@ -84,8 +102,10 @@ class EvalConfig(EnvSpec):
     def check(self) -> None:
         """RunError for a run setting no run could use, before anything is read or written (the env's settings
         were checked when the config was made; the backend's name is checked when it is made)."""
-        if not _is_int(self.workers) or self.workers < 1:
+        if self.workers is not None and (not _is_int(self.workers) or self.workers < 1):
             raise RunError(f"--workers {self.workers!r}: give a whole number of at least 1")
+        if self.batch is not None and (not _is_int(self.batch) or self.batch < 1):
+            raise RunError(f"--batch {self.batch!r}: give a whole number of at least 1 (episodes per worker at once)")
         if not _is_int(self.seed) or self.seed < 0:
             raise RunError(f"--seed {self.seed!r}: give a whole number of at least 0 (episode i uses seed + i)")
         if self.episodes is not None and (not _is_int(self.episodes) or self.episodes < 1):
@@ -122,9 +142,42 @@ class EvalConfig(EnvSpec):
         wants_rgb = bool(wants.get("rgb", False))
         if self.rgb is False and wants_rgb:
             raise RunError("the agent reads the RGB camera; leave out the option that turned it off")
-        resolved = dataclasses.replace(self, **sizes, rgb=bool(self.rgb) or wants_rgb)
+        batch = self.batch or wants.get("batch_size") or 1
+        resolved = dataclasses.replace(self, **sizes, rgb=bool(self.rgb) or wants_rgb, batch=batch)
         resolved.check()
         return resolved
+
+    def for_data(self, dataset: Any) -> EvalConfig:
+        """This config with the choices left to the run made: the renderer (``auto``: see ``auto_renderer``) and
+        the workers (the machine's cores)."""
+        renderer = auto_renderer(dataset, self.split, bool(self.rgb)) if self.renderer == AUTO else self.renderer
+        return dataclasses.replace(self, renderer=renderer, workers=self.workers or available_cores())
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the platform tells it)."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        return os.cpu_count() or 1
+
+
+def auto_renderer(dataset: Any, split: Split, rgb: bool) -> str:
+    """The renderer ``--renderer auto`` plays ``split`` of ``dataset`` with: tiny where the agent reads RGB (the
+    renderer its RGB was made with), fast where every scene is made of boxes (it draws them as tiny does, see
+    docs/speed.md), else embree (it draws any scene), or tiny when embreex is not installed."""
+    if rgb:
+        return "tiny"
+    view = dataset.split(split)
+    scene_ids = list(dict.fromkeys(e.scene_id for e in view.episodes))
+    entries = dataset.manifest.scenes
+    if all(SCENE_SOURCES[entries[s].source].boxes_only for s in scene_ids):
+        return "fast"
+    try:
+        renderer_class("embree").check_scene(dataset.scene(scene_ids[0]))
+    except InvalidArgument:  # embreex missing
+        return "tiny"
+    return "embree"
 
 
 def _is_int(value: Any) -> bool:

@@ -236,6 +236,7 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             "to run anyway with results marked not comparable"
         )
     agent_info, config = _probe_agent(config)
+    config = config.for_data(dataset)
     path = config.results_path()
     _check_output(path, config.overwrite)
     identity = {**config.identity(), "agent_code": agent_info.code_identity(), "split_hash": data_check.split_hash}
@@ -316,6 +317,7 @@ class _RunFacts:
                 seed=config.seed,
                 episodes_requested=requested,
                 workers=config.workers,
+                batch=config.batch,
                 renderer=config.renderer,
                 resolution=config.resolution,
                 sketch_size=config.sketch_size,
@@ -375,8 +377,9 @@ def _play(
     finished = {r["index"] for r in done}
     pending = [i for i in selected if i not in finished]
     records = list(done)
+    # smoothing 0: the rate over the whole run, so the first estimate is not one short episode's
     bar = tqdm(total=len(selected), initial=len(done), desc=f"{agent_info.name} on {config.split}", unit="ep",
-               disable=not progress)  # fmt: skip
+               disable=not progress, smoothing=0)  # fmt: skip
 
     def on_record(record: EpisodeRecord) -> None:
         records.append(record)

@@ -116,6 +116,7 @@ class DatasetBlock(_DatasetOptional):
 class _RunOptional(TypedDict, total=False):
     episodes_requested: int  # the split's first N episodes were asked for
     workers: int  # worker processes
+    batch: int  # episodes each worker played at once, in lockstep; absent: 1
     renderer: str  # depth renderer
     resolution: int  # camera width and height, pixels
     sketch_size: int  # sketch image side, pixels

@@ -24,6 +24,9 @@ from skena_bench.eval.sidecar import SidecarChanged, SidecarTail, append_line
 
 FATAL_EXIT = 70
 """Exit code of a worker that failed outside any episode (its traceback is on the fatal queue)."""
+EPISODE_GRACE = 5.0
+"""Seconds past ``--episode-timeout`` after which the runner stops a worker whose player did not stop the episode
+itself (it does so between two steps: only an agent call or a step that never ends gets here)."""
 
 
 def _worker_main(config: EvalConfig, indices: list[int], side: str, slots, fatal, parent: int) -> None:
@@ -140,8 +143,9 @@ class LocalBackend:
         return record_mismatch(record, self.episodes[index], index, self.config.seed + index)
 
     def _start(self, w: _Worker) -> _Worker:
-        slots = EpisodeProgress.clear(self._ctx.Array("d", EpisodeProgress.SLOTS, lock=False))
-        w.progress = EpisodeProgress(slots)
+        batch = max(1, min(self.config.batch or 1, len(w.quota)))
+        slots = EpisodeProgress.clear(self._ctx.Array("d", EpisodeProgress.size(batch), lock=False), batch)
+        w.progress = EpisodeProgress(slots, batch)
         w.process = self._ctx.Process(
             target=_worker_main,
             args=(self.config, list(w.quota), str(self.side), slots, self._fatal, os.getpid()),
@@ -151,41 +155,57 @@ class LocalBackend:
             w.process.start()
         return w
 
-    def _overdue(self, w: _Worker) -> str | None:
-        """Why the worker's current episode is out of time, or None."""
+    def _overdue(self, w: _Worker) -> dict[int, str] | None:
+        """Why the worker is out of time, as the reason for each of its episodes in flight; None if it is not.
+
+        An agent call past ``--step-timeout`` stops the worker and every episode in flight with it. An episode past
+        ``--episode-timeout`` is stopped by the worker itself between two steps; the worker is stopped here only
+        when it does not (an agent call or a step that never ends), ``EPISODE_GRACE`` seconds later."""
         p, now = w.progress, time.monotonic()
-        if p.index < 0 or w.process.exitcode is not None:
+        flying = p.in_flight()
+        if not flying or w.process.exitcode is not None:
             return None
         step, episode = self.config.step_timeout, self.config.episode_timeout
-        acting = p.slots[p.ACTING_SINCE]
+        acting = p.acting_since
         if step and acting and now - acting > step:  # None or 0: no limit
-            call = p.CALLS[int(p.slots[p.CALL])]
-            return (
-                f"Timeout: the agent's {call} call at step {p.steps + 1} ran past --step-timeout {step:g} s; "
+            call = p.call if p.batch == 1 or p.call == "trace()" else p.call.replace("()", "_batch()")
+            what = f"{call} call" if p.batch == 1 else f"{call} call over {len(flying)} episodes,"
+            return {
+                slot: f"Timeout: the agent's {what} at step {p.steps(slot) + 1} ran past --step-timeout {step:g} s; "
                 "the worker was stopped and the run went on"
-            )
-        if episode and now - p.slots[p.STARTED] > episode:
-            return (
-                f"Timeout: the episode ran past --episode-timeout {episode:g} s (at step {p.steps}); "
-                "the worker was stopped and the run went on"
-            )
-        return None
+                for slot, _ in flying
+            }
+        late = [slot for slot, _ in flying if episode and now - p.started(slot) > episode + EPISODE_GRACE]
+        if not late:
+            return None
+        return {
+            slot: f"Timeout: the episode ran past --episode-timeout {episode:g} s (at step {p.steps(slot)}); the "
+            "worker was stopped and the run went on"
+            if slot in late
+            else f"Timeout: stopped with its worker, which another episode kept past --episode-timeout {episode:g} s "
+            f"(at step {p.steps(slot)}); the run went on"
+            for slot, _ in flying
+        }
 
-    def _died(self, w: _Worker) -> str:
-        return (
-            f"WorkerDied: the worker process {describe_exit(w.process.exitcode)} while playing this episode "
-            f"(at step {w.progress.steps + 1}); the agent or a library it calls ended the process "
+    def _died(self, w: _Worker) -> dict[int, str]:
+        p = w.progress
+        return {
+            slot: f"WorkerDied: the worker process {describe_exit(w.process.exitcode)} while playing this episode "
+            f"(at step {p.steps(slot) + 1}); the agent or a library it calls ended the process "
             "(os._exit, a crash, a signal). The run went on with a new worker"
-        )
+            for slot, _ in p.in_flight()
+        }
 
-    def _abort_current(self, w: _Worker, reason: str) -> None:
-        """Record the episode the worker was playing as an error and drop it from its quota.
+    def _abort_current(self, w: _Worker, reasons: dict[int, str]) -> None:
+        """Record the episodes the worker was playing as errors (``reasons``: slot -> why) and drop them from its
+        quota.
 
         A worker that ended between episodes (none of its unfinished ones begun) is only restarted,
         a few times, so a worker that cannot even start stops the run instead of looping.
         """
         p = w.progress
-        if p.index not in w.quota:
+        flying = [(slot, index) for slot, index in p.in_flight() if index in w.quota]
+        if not flying:
             w.deaths_before_an_episode += 1
             if w.deaths_before_an_episode >= 3:
                 raise RunError(
@@ -194,10 +214,11 @@ class LocalBackend:
                 )
             return
         w.deaths_before_an_episode = 0
-        index = p.index
-        record = aborted_record(self.episodes[index], index, self.config.seed + index, p, self.task, reason)
-        append_line(self.side, record)
-        w.quota.remove(index)
+        for slot, index in flying:
+            seed = self.config.seed + index
+            record = aborted_record(self.episodes[index], index, seed, p, slot, self.task, reasons[slot])
+            append_line(self.side, record)
+            w.quota.remove(index)
 
     def _fatal_message(self) -> str:
         try:
