@@ -229,10 +229,12 @@ def write(directory, name: str, data) -> str:
 
 
 def evaluate(tmp_path, name: str = "r.json", **kwargs):
-    """The runner's results for ``EvalConfig(**kwargs)`` on val_unseen_high at 32 px, written to ``tmp_path/name``."""
+    """The runner's results for ``EvalConfig(**kwargs)`` on val_unseen_high at 32 px, written to ``tmp_path/name``;
+    in one worker unless ``workers`` is given (so what agents write to a shared log comes in episode order)."""
     from skena_bench.eval.runner import EvalConfig, run_eval
 
-    config = EvalConfig(**{"split": "val_unseen_high", "out": str(tmp_path / name), "resolution": 32, **kwargs})
+    settings = {"split": "val_unseen_high", "out": str(tmp_path / name), "resolution": 32, "workers": 1, **kwargs}
+    config = EvalConfig(**settings)
     return run_eval(config, progress=False)[0]
 
 

@@ -175,7 +175,7 @@ def _floor_mesh():
 def test_the_workers_default_to_the_cores(tmp_path):
     import os
 
-    results = evaluate(tmp_path, agent="random", episodes=2)
+    results = evaluate(tmp_path, agent="random", episodes=2, workers=None)
     assert results["run"]["workers"] == len(os.sched_getaffinity(0))
 
 

@@ -97,10 +97,11 @@ CONTROL_LABEL = " [sketch-shuffle]"
 BUILTIN_DISTRIBUTION = "skena-bench"
 HUMAN_SPEC = "human"
 """The registered name of the person at a browser (``skena_bench.web.play.HumanAgent``)."""
-HUMAN_RUN = {"workers": (1,), "step_timeout": (0, None), "episode_timeout": (0, None), "backend": ("local",),
-             "sketch_shuffle": (False,)}  # fmt: skip
+HUMAN_RUN = {"workers": (1,), "batch": (1, None), "step_timeout": (0, None), "episode_timeout": (0, None),
+             "backend": ("local",), "sketch_shuffle": (False,)}  # fmt: skip
 """The run settings ``skena-bench play`` always writes (``web.play.run_play``), each with the values it may take:
-one worker, no timeouts (0 or None: no limit), the local backend, the shipped sketches."""
+one worker, one episode at a time (None: a file from before batches), no timeouts (0 or None: no limit), the local
+backend, the shipped sketches."""
 HUMAN_SECONDS_PER_ACTION = 0.02
 """Least wall time a person's action takes: each is a round trip of the page (a depth PNG out, the key back), and
 even a held-down key repeats only about 30 times a second. An agent takes about a millisecond an action, so

@@ -248,8 +248,8 @@ def run_play(
     os.environ[ADDRESS_VARIABLE], os.environ[AUTHKEY_VARIABLE] = address, authkey  # the worker inherits them
     records = results.with_name(results.stem + "_records")
     config = EvalConfig(agent="human", split=split, episodes=episodes, out=str(results), resume=resume, data=data,
-                        renderer=renderer, resolution=resolution, record=str(records), step_timeout=0,
-                        episode_timeout=0, rgb=renderer_class(renderer).supports_rgb)  # fmt: skip
+                        workers=1, batch=1, renderer=renderer, resolution=resolution, record=str(records),
+                        step_timeout=0, episode_timeout=0, rgb=renderer_class(renderer).supports_rgb)  # fmt: skip
     config.check()
     state = PlayState(sidecar=sidecar_path(results), records=records, results=results)
     server, _ = start_server(make_app(state), host, port, "play-server")
