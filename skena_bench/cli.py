@@ -293,14 +293,26 @@ NOT_EVALUATED = ("sketch_style", "reward", "expert_labels")
 reward or the expert's labels."""
 
 
+PAGE_ENV_FIELDS = ("data", "renderer", "resolution")
+"""The env settings a page's command takes (the rest are the page's own: a person sees the shipped sketches)."""
+
+
 def add_page_options(parser: argparse.ArgumentParser, port: int, images: str) -> None:
-    """The options of a command that serves a local page (play, draw)."""
+    """The options of a command that serves a local page (play, draw): where to serve, and the env's
+    ``PAGE_ENV_FIELDS``, derived from ``EnvSpec`` as eval's are, with the page's defaults (tiny draws RGB too)."""
+    from skena_bench.env_spec import EnvSpec
+
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default: this machine only)")
     parser.add_argument("--port", type=int, default=port, help="port to serve on")
     parser.add_argument("--no-browser", action="store_true", help="only serve; open the printed address yourself")
-    parser.add_argument("--renderer", default="tiny", choices=RENDERER_NAMES, help=f"renderer of {images}")
-    parser.add_argument("--resolution", type=int, default=128, help=f"size in pixels of {images}")
-    parser.add_argument("--data", help=DATA_HELP)
+    skip = [f.name for f in dataclasses.fields(EnvSpec) if f.name not in PAGE_ENV_FIELDS]
+    add_dataclass_options(
+        parser,
+        EnvSpec,
+        skip=skip,
+        renderer={"choices": RENDERER_NAMES, "help": f"renderer of {images}: {renderer_help()} (default: tiny)"},
+        resolution={"default": 128, "help": f"size in pixels of {images} (default: 128)"},
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -309,14 +321,16 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     e = sub.add_parser("eval", help="evaluate an agent on a split and write the results file", epilog=EXAMPLES["eval"])
-    from skena_bench.eval.config import EvalConfig
+    from skena_bench.eval.config import AUTO, EvalConfig
 
     add_dataclass_options(
         e,
         EvalConfig,
         skip=NOT_EVALUATED,
-        renderer={"choices": RENDERER_NAMES, "help": renderer_help() + " (default: tiny)"},
-    )
+        renderer={"choices": (AUTO, *RENDERER_NAMES),
+                  "help": "auto (the default): the fastest validated for the split's scenes and the agent (fast for "
+                  "boxes, embree for meshes, tiny for RGB); or one of " + renderer_help()},
+    )  # fmt: skip
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=_eval)
 
