@@ -1,7 +1,8 @@
 # The two commands of the README: `make demo` (the main job) and `make test`.
 # Each makes its own virtual environment and installs what it needs.
 # `make test-fast` is the edit loop: every test but the tiers slow, train, ray and browser (tests/conftest.py TIERS).
-# PYTEST_ARGS goes to pytest in both, e.g. `make test PYTEST_ARGS=--durations=25` (as .ci/run does).
+# PYTEST_ARGS goes to pytest in both, e.g. `make test PYTEST_ARGS=--durations=25` (as .ci/run does); PYTEST_JOBS=1
+# runs the tests in one process.
 PYTHON ?= python3
 VENV ?= .venv
 BIN := $(VENV)/bin
@@ -11,6 +12,8 @@ TORCH_SPEC ?= torch==2.13.0
 # `make demo TORCH_INDEX=<url>` (empty: pip's own index and configuration).
 TORCH_INDEX ?=
 PYTEST_ARGS ?=
+# Test processes (pytest-xdist): one per core. Most tests wait on processes they start, so two share a core well.
+PYTEST_JOBS ?= auto
 FAST_TIER := not slow and not train and not ray and not browser
 
 .PHONY: demo test test-fast lint bench clean browser
@@ -25,10 +28,10 @@ demo: $(BIN)/skena-bench
 	$(BIN)/skena-bench eval --agent oracle --split val_unseen_high --episodes 20 --out runs/demo.json --overwrite
 
 test: $(BIN)/skena-bench browser
-	$(BIN)/python -m pytest -q $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(PYTEST_JOBS) $(PYTEST_ARGS)
 
 test-fast: $(BIN)/skena-bench
-	$(BIN)/python -m pytest -q -m "$(FAST_TIER)" $(PYTEST_ARGS)
+	$(BIN)/python -m pytest -q -n $(PYTEST_JOBS) -m "$(FAST_TIER)" $(PYTEST_ARGS)
 
 # The browser tests drive Debian's Chromium through playwright (playwright's own browser download is not used).
 # Installed here when missing and this is a root shell with apt-get; otherwise those tests say why they skip.

@@ -35,6 +35,9 @@ TIERS: dict[str, set[str]] = {
     "browser": {"test_browser.py"},
     "slow": {
         "test_behaviour.py",
+        "test_batched_eval.py::test_records_are_the_same_for_any_batch_and_any_workers",
+        "test_batched_eval.py::test_the_learned_agents_play_the_same_episodes_batched",
+        "test_batched_eval.py::test_a_step_timeout_in_act_batch_fails_the_episodes_in_flight_and_the_run_goes_on",
         "test_agent_isolation.py::test_warm_up_is_timed_as_start_up_not_as_the_first_step",
         "test_demos.py::test_two_collections_are_byte_identical_whatever_the_workers",
         "test_draw.py::test_eval_on_user_sketches_plays_only_the_drawn_episodes_with_their_drawings",

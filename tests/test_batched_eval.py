@@ -39,8 +39,8 @@ def test_records_are_the_same_for_any_batch_and_any_workers(tmp_path, agent):
 @pytest.mark.parametrize("agent", ["skenavigator", "flodiff"])
 def test_the_learned_agents_play_the_same_episodes_batched(tmp_path, agent):
     """The shipped agents batch their networks over the slots; each slot's actions stay those of batch 1 (episodes
-    cut at 60 steps, so that this takes seconds, not minutes)."""
-    short = TaskConfig(max_steps=60)
+    cut at 40 steps, so that this takes seconds, not minutes)."""
+    short = TaskConfig(max_steps=40)
     one = evaluate(tmp_path, "1.json", agent=agent, episodes=20, batch=1, workers=1, task=short, resolution=None)
     four = evaluate(tmp_path, "4.json", agent=agent, episodes=20, batch=4, workers=1, task=short, resolution=None)
     assert comparable(four) == comparable(one)
