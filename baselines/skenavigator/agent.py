@@ -8,10 +8,18 @@ samples from the whole policy. Imitation leaves STOP, one label per episode, a s
 which plain sampling turns into early stops. The sketch (and, with DAGP, its RMD tokens) is encoded once, at the
 episode's first step. ``trace()`` gives DAGP's goal prediction at every step, in the start frame, for the
 runner's ``--record``.
+
+Batched (``reset_batch`` / ``act_batch``, see ``skena_bench.agents``): each slot keeps its own episode (map, sketch
+code, GRU state, previous action, generator, goals); a step runs the encoders, DAGP and the GRU once over the
+slots that play, after encoding together the sketches of those at their first step. The network's layers are
+swapped for row-by-row ones (``SkeNavigatorNet.make_rowwise``): every row gets the bits a batch of one gives, so an
+episode's actions depend neither on the batch nor on the episodes beside it. ``reset`` and ``act`` are a batch of
+one, in slot 0.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +29,25 @@ from skena_baselines.checkpoints import CheckpointError, load_model
 from skena_bench.agents import EpisodeStart
 
 WEIGHTS = Path(__file__).parent / "weights"
+FIRST_ACTION = 4
+"""The previous action the policy sees at an episode's first step (the action embedding's extra entry)."""
+
+
+@dataclass
+class Slot:
+    """One slot's episode, as the agent keeps it between steps."""
+
+    generator: Any
+    """The episode's ``torch.Generator``, seeded with its start's seed."""
+    exploration: Any
+    """Its ``ExplorationMap``."""
+    state: Any
+    """The GRU's hidden state, (1, 1, hidden)."""
+    code: dict[str, Any] | None = None
+    """``encode_sketch``'s output for the sketch (rows of one), from the first step on."""
+    prev: int = FIRST_ACTION
+    goals: list[list[float]] = field(default_factory=list)
+    """DAGP's goal per step (the trace)."""
 
 
 class SkeNavigatorAgent:
@@ -31,14 +58,15 @@ class SkeNavigatorAgent:
     privileged = False
     variant = "full"
     greedy = False
-    stop_threshold: float | None = None
     """Take the most likely action instead of sampling (sampling, seeded per episode, is what the results use)."""
+    stop_threshold: float | None = None
+    batch_size = 16
+    """Episodes it asks to play at once: in 16 slots a step costs the agent less than half its time alone
+    (``benchmarks/bench_agent_batch.py``)."""
 
     def __init__(self, checkpoint: str | None = None):
         import torch
         from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet
-
-        from skena_bench.nav.mapping import ExplorationMap, MapConfig
 
         path = Path(checkpoint) if checkpoint is not None else WEIGHTS / f"{self.name}.pt"
         hint = (f"train one with `python -m skena_baselines.skenavigator.train --variant {self.variant} ...` and "
@@ -56,63 +84,90 @@ class SkeNavigatorAgent:
         self._torch = torch
         if "stop_threshold" in saved.get("meta", {}):  # the decision rule chosen on train episodes (model card)
             self.stop_threshold = saved["meta"]["stop_threshold"]
-        self.net = net
-        self._map = ExplorationMap(MapConfig(size=config.map_size, cell=config.map_cell))
-        self._generator = torch.Generator().manual_seed(0)
-        self._code: dict[str, Any] | None = None
-        self._state = self.net.initial_state(1)
-        self._prev = 4
-        self._goals: list[list[float]] = []
+        self.net = net.make_rowwise()
+        self._slots: dict[int, Slot] = {}
 
     def reset(self, start: EpisodeStart) -> None:
-        self._generator.manual_seed(int(start.seed))
-        self._map.reset()
-        self._code = None
-        self._state = self.net.initial_state(1)
-        self._prev = 4
-        self._goals = []
+        self.reset_batch({0: start})
 
     def act(self, observation: dict[str, Any]) -> int:
-        torch = self._torch
-        with torch.inference_mode():
-            first = self._code is None
-            if first:
-                sketch = np.ascontiguousarray(observation["sketch"].transpose(2, 0, 1))
-                self._code = self.net.encode_sketch({
-                    "sketch": torch.from_numpy(sketch)[None],
-                    "sketch_start": torch.from_numpy(np.asarray(observation["sketch_start"], np.float32))[None],
-                    "sketch_goal": torch.from_numpy(np.asarray(observation["sketch_goal"], np.float32))[None],
-                    "sketch_heading": torch.from_numpy(np.asarray(observation["sketch_heading"], np.float32))[None],
-                })  # fmt: skip
-            self._map.update(observation["depth"], observation["pose"])
-            obs = {
-                "depth": torch.from_numpy(np.ascontiguousarray(observation["depth"][..., 0]))[None, None],
-                "pose": torch.from_numpy(np.asarray(observation["pose"], np.float32))[None],
-            }
-            if self.config.use_rgb:
-                obs["rgb"] = torch.from_numpy(np.ascontiguousarray(observation["rgb"].transpose(2, 0, 1)))[None]
-            if self.config.use_map:
-                obs["map"] = torch.from_numpy(np.stack([self._map.obstacles, self._map.explored]))[None]
-            inputs, goal = self.net.step_inputs(obs, self._code, torch.tensor([self._prev]))
-            logits, _, self._state = self.net.recurrent(inputs[None], self._state, torch.tensor([[float(first)]]))
-            probs = torch.softmax(logits[0, 0], dim=0)
-            if self.greedy:
-                action = int(probs.argmax())
-            elif self.stop_threshold is not None:
-                if float(probs[0]) >= self.stop_threshold:
-                    action = 0
-                else:
-                    action = 1 + int(torch.multinomial(probs[1:], 1, generator=self._generator))
-            else:
-                action = int(torch.multinomial(probs, 1, generator=self._generator))
-        if goal is not None:
-            self._goals.append([float(goal[0, 0]), float(goal[0, 1])])
-        self._prev = action
-        return action
+        return self.act_batch({0: observation})[0]
 
-    def trace(self) -> dict[str, list]:
-        """DAGP's predicted goal per step (x forward, y left, metres, start frame); empty without DAGP."""
-        return {"goal": [list(g) for g in self._goals]} if self._goals else {}
+    def reset_batch(self, starts: dict[int, EpisodeStart]) -> None:
+        from skena_bench.nav.mapping import ExplorationMap, MapConfig
+
+        for number, start in starts.items():
+            exploration = ExplorationMap(MapConfig(size=self.config.map_size, cell=self.config.map_cell))
+            generator = self._torch.Generator().manual_seed(int(start.seed))
+            self._slots[number] = Slot(generator, exploration, self.net.initial_state(1))
+
+    def act_batch(self, observations: dict[int, dict[str, Any]]) -> list[int]:
+        torch = self._torch
+        slots = [self._slots[number] for number in observations]
+        views = list(observations.values())
+        first = [slot.code is None for slot in slots]
+        with torch.inference_mode():
+            self._encode_sketches([s for s, f in zip(slots, first) if f], [v for v, f in zip(views, first) if f])
+            for slot, view in zip(slots, views):
+                slot.exploration.update(view["depth"], view["pose"])
+            code = {key: torch.cat([slot.code[key] for slot in slots]) for key in slots[0].code}
+            prev = torch.tensor([slot.prev for slot in slots])
+            inputs, goal = self.net.step_inputs(self._step_tensors(slots, views), code, prev)
+            state = torch.cat([slot.state for slot in slots], dim=1)
+            logits, _, state = self.net.recurrent(inputs[None], state, torch.tensor([[float(f) for f in first]]))
+            actions = [self._choose(logits[0, i], slot.generator) for i, slot in enumerate(slots)]
+        for i, (slot, action) in enumerate(zip(slots, actions)):
+            slot.state = state[:, i : i + 1]
+            slot.prev = action
+            if goal is not None:
+                slot.goals.append([float(goal[i, 0]), float(goal[i, 1])])
+        return actions
+
+    def _encode_sketches(self, slots: list[Slot], views: list[dict[str, Any]]) -> None:
+        """The sketch code of the slots at their first step, encoded together."""
+        if not slots:
+            return
+        torch = self._torch
+        sketches = np.stack([np.ascontiguousarray(v["sketch"].transpose(2, 0, 1)) for v in views])
+        code = self.net.encode_sketch({
+            "sketch": torch.from_numpy(sketches),
+            **{key: torch.from_numpy(np.stack([np.asarray(v[key], np.float32) for v in views]))
+               for key in ("sketch_start", "sketch_goal", "sketch_heading")},
+        })  # fmt: skip
+        for i, slot in enumerate(slots):
+            slot.code = {key: value[i : i + 1] for key, value in code.items()}
+
+    def _step_tensors(self, slots: list[Slot], views: list[dict[str, Any]]) -> dict[str, Any]:
+        """``step_inputs``' observation batch, a row per slot (the maps already updated)."""
+        torch = self._torch
+        obs = {
+            "depth": torch.from_numpy(np.stack([np.ascontiguousarray(v["depth"][..., 0]) for v in views]))[:, None],
+            "pose": torch.from_numpy(np.stack([np.asarray(v["pose"], np.float32) for v in views])),
+        }
+        if self.config.use_rgb:
+            obs["rgb"] = torch.from_numpy(np.stack([np.ascontiguousarray(v["rgb"].transpose(2, 0, 1)) for v in views]))
+        if self.config.use_map:
+            maps = [np.stack([slot.exploration.obstacles, slot.exploration.explored]) for slot in slots]
+            obs["map"] = torch.from_numpy(np.stack(maps))
+        return obs
+
+    def _choose(self, logits: Any, generator: Any) -> int:
+        """One slot's action from its logits (4,) and its own generator (see the module docstring)."""
+        torch = self._torch
+        probs = torch.softmax(logits, dim=0)
+        if self.greedy:
+            return int(probs.argmax())
+        if self.stop_threshold is not None:
+            if float(probs[0]) >= self.stop_threshold:
+                return 0
+            return 1 + int(torch.multinomial(probs[1:], 1, generator=generator))
+        return int(torch.multinomial(probs, 1, generator=generator))
+
+    def trace(self, slot: int = 0) -> dict[str, list]:
+        """DAGP's predicted goal per step of the slot's episode (x forward, y left, metres, start frame); empty
+        without DAGP."""
+        goals = self._slots[slot].goals
+        return {"goal": [list(g) for g in goals]} if goals else {}
 
 
 class SkeNavigatorMapAgent(SkeNavigatorAgent):

@@ -10,6 +10,9 @@ depth + exploration map, and depth + map + DAGP (SPEC section 6). It is used in 
 - ``recurrent`` over time: the GRU (512 units) with the hidden state zeroed where an episode starts, then the
   actor (4 action logits) and critic heads.
 
+The agents call the same three on a batch of episodes, a row each, after ``make_rowwise()``: each row then gets the
+bits a batch of one gives, so an episode plays the same alone or batched.
+
 Frames. The exploration map and DAGP's goal are in the episode's start frame (x forward, y left, metres;
 ``skena_bench.nav.mapping``). The sketch is in its own image frame with unknown scale; each sketch keypoint's
 position is also given to DAGP relative to the start marker, turned by the start heading into the start frame's
@@ -23,6 +26,7 @@ from dataclasses import asdict, dataclass
 
 import torch
 from skena_baselines.common import rotate, sketch_to_start_frame
+from skena_baselines.rowwise import PerRow, rowwise
 from skena_baselines.skenavigator.rmd import lattice, ray_descriptors, sketch_obstacles
 from torch import nn
 from torch.nn import functional as F
@@ -205,6 +209,16 @@ class SkeNavigatorNet(nn.Module):
             yaw = torch.atan2(relative[:, 1], relative[:, 0])
             parts += [relative, relative.norm(dim=1, keepdim=True), torch.sin(yaw)[:, None], torch.cos(yaw)[:, None]]
         return torch.cat(parts, dim=1), goal
+
+    def make_rowwise(self) -> SkeNavigatorNet:
+        """This net with its layers swapped in place for ones that compute a batch row by row as a batch of one
+        does, bit for bit (``skena_baselines.rowwise``): for the agents, which step episodes batched and must act in
+        each as they would alone. Training keeps the batched layers. Returns the net."""
+        for part in (self.view, self.sketch, self.map, self.dagp):
+            if part is not None:
+                rowwise(part)
+        self.gru, self.actor, self.critic = (PerRow(m, dim=1) for m in (self.gru, self.actor, self.critic))  # (T, B)
+        return self
 
     def initial_state(self, batch: int) -> torch.Tensor:
         """The GRU's zero state (1, batch, hidden)."""
