@@ -44,8 +44,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     agent = FloDiffAgent()
-    condition, sample = Timed(agent.net.condition), Timed(agent.net.sample)
-    agent.net.condition, agent.net.sample = condition, sample
+    condition, sample = Timed(agent._condition), Timed(agent.net.sample)  # the frame's token and the condition
+    agent._condition, agent.net.sample = condition, sample
     env = SkeNaEnv(split=args.split, renderer=args.renderer, resolution=agent.resolution, sketch_size=agent.sketch_size)
     agent_s = env_s = 0.0
     steps = forwards = blocked = 0

@@ -194,9 +194,9 @@ def test_the_agent_stops_on_its_distance_estimate_and_replans_after_a_blocked_st
         actions.append(agent.act(observation([0, 0, yaw])))
         yaw += {LEFT: 1, RIGHT: -1}.get(actions[-1], 0) * math.radians(30)
     assert actions[-1] == FORWARD
-    plan = agent._plan.copy()
+    plan = agent._slots[0].plan.copy()  # reset and act play slot 0
     agent.act(observation([0, 0, yaw]))  # the forward step did not move it: blocked, so a new plan is drawn
-    assert not np.array_equal(agent._plan, plan)
+    assert not np.array_equal(agent._slots[0].plan, plan)
     assert len(agent.trace()["distance"]) == len(actions) + 1
 
 

@@ -1,7 +1,8 @@
 """The FloDiff agent: a trained diffusion policy and a waypoint controller, through the runner's agent protocol.
 
-Per step the agent adds the depth frame to its context, computes the condition (frames, sketch stacked with the
-current frame, odometry pose, markers) and the distance head's estimate, and:
+Per step the agent computes the token of the new depth frame (kept for the ``context`` steps the frame stays in
+the context, so each frame goes through the frame CNN once), the condition (frames, sketch stacked with the current
+frame, odometry pose, markers) and the distance head's estimate, and:
 
 - STOPs when the estimated distance to the goal is at most ``stop_distance`` (the checkpoint's, chosen on train
   episodes, see the model card; the success radius, 1 m, when it has none);
@@ -11,6 +12,13 @@ current frame, odometry pose, markers) and the distance head's estimate, and:
 - and follows the plan: the first waypoint more than ``reach`` metres away, taken into the current frame by the
   odometry; a turn toward it when it lies more than half a turn off the heading, a step forward otherwise.
 
+Batched (``reset_batch`` / ``act_batch``, see ``skena_bench.agents``): each slot keeps its own episode (frame tokens,
+sketch, plan, generator, distances); a step computes the frame tokens, the conditions and the distances of the
+slots that play in one pass, and the plans of those that re-plan in one sampling, each slot's noise drawn from its
+own generator. The network's layers are swapped for row-by-row ones (``FloDiffNet.make_rowwise``): every row gets
+the bits a batch of one gives, so an episode's actions depend neither on the batch nor on the episodes beside it.
+``reset`` and ``act`` are a batch of one, in slot 0.
+
 ``trace()`` gives the distance head's estimate per step, for the runner's ``--record``.
 """
 
@@ -19,6 +27,7 @@ from __future__ import annotations
 import math
 import warnings
 from collections import deque
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -55,26 +64,68 @@ def controller_action(target: np.ndarray, turn_radians: float) -> int:
     return FORWARD
 
 
-def traced(net, config):
-    """TorchScript traces of the encoder and the U-Net (the same computation at about half the per-call overhead
-    of eager PyTorch, which dominates at batch 1); (None, None), i.e. eager, where tracing is not available."""
-    import torch
-    from skena_baselines.flodiff.model import VECTOR
+class Traced:
+    """``module``'s method ``method`` as TorchScript traces, one per batch size, each made at its first call: the
+    same computation at about half the per-call overhead of eager PyTorch, which dominates the agent's small
+    batches (the U-Net's ten calls per plan above all). A trace keeps the shapes it was made at (the row loops of
+    ``make_rowwise`` unroll), hence one per size; eager where tracing is not available."""
 
-    c = config
-    encoder_inputs = (
-        torch.zeros(1, c.context + 1, c.resolution, c.resolution),
-        torch.zeros(1, 3, c.sketch_size, c.sketch_size, dtype=torch.uint8),
-        torch.zeros(1, VECTOR),
-    )
-    noise_inputs = (torch.zeros(1, c.horizon, 2), torch.zeros(1, dtype=torch.long), torch.zeros(1, c.token_dim))
-    try:
-        with warnings.catch_warnings(), torch.inference_mode():
-            warnings.simplefilter("ignore")  # jit's deprecation notice and its notes on constant shape checks
-            return (torch.jit.trace(net.encoder, encoder_inputs, check_trace=False),
-                    torch.jit.trace(net.noise, noise_inputs, check_trace=False))  # fmt: skip
-    except Exception:  # a torch without torch.jit.trace: eager is slower, never different
-        return None, None
+    def __init__(self, module: Any, method: str = "forward"):
+        self.module, self.method = module, method
+        self._calls: dict[int, Any] = {}
+
+    def __call__(self, *inputs: Any) -> Any:
+        if len(inputs[0]) not in self._calls:
+            self._calls[len(inputs[0])] = self._trace(inputs)
+        return self._calls[len(inputs[0])](*inputs)
+
+    def _trace(self, inputs: tuple) -> Any:
+        import torch
+
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")  # jit's deprecation notice and its notes on constant shape checks
+                traced = torch.jit.trace_module(self.module, {self.method: inputs}, check_trace=False)
+            return getattr(traced, self.method)
+        except Exception:  # a torch without torch.jit.trace: eager is slower, never different
+            return getattr(self.module, self.method)
+
+
+@dataclass
+class Slot:
+    """One slot's episode, as the agent keeps it between steps."""
+
+    generator: Any
+    """The episode's ``torch.Generator``, seeded with its start's seed: its plans' noise."""
+    turn: float
+    """The task's turn, radians."""
+    tokens: deque | None = None
+    """The frame tokens of the last ``context`` steps, oldest first (None before the first step)."""
+    sketch: dict[str, Any] = field(default_factory=dict)
+    """The sketch and its markers as tensors (rows of one), from the first step on."""
+    plan: np.ndarray | None = None
+    """Waypoints in the start frame."""
+    plan_age: int = 0
+    last_pose: np.ndarray | None = None
+    last_action: int = -1
+    distances: list[float] = field(default_factory=list)
+    """The distance head's estimate per step (the trace)."""
+
+    def blocked(self, pose: np.ndarray) -> bool:
+        """Whether the last action was a forward move that the odometry did not see."""
+        return (
+            self.last_action == FORWARD
+            and self.last_pose is not None
+            and float(np.hypot(*(pose[:2] - self.last_pose[:2]))) < 1e-6
+        )
+
+    def target(self, pose: np.ndarray, reach: float) -> np.ndarray | None:
+        """The plan's first waypoint beyond ``reach``, in the agent's frame; None without one."""
+        if self.plan is None:
+            return None
+        local = to_agent_frame(self.plan, pose)
+        far = np.nonzero(np.hypot(local[:, 0], local[:, 1]) > reach)[0]
+        return local[far[0]] if len(far) else None
 
 
 class FloDiffAgent:
@@ -89,6 +140,9 @@ class FloDiffAgent:
     """Waypoints nearer than this (metres) count as reached."""
     stop_distance = 1.0
     """STOP when the distance head's estimate is at most this (metres); a checkpoint's own value wins."""
+    batch_size = 16
+    """Episodes it asks to play at once: in 16 slots a step costs the agent less than half its time alone
+    (``benchmarks/bench_agent_batch.py``)."""
 
     def __init__(self, checkpoint: str | None = None):
         import torch
@@ -109,83 +163,91 @@ class FloDiffAgent:
         self.resolution = config.resolution
         self.sketch_size = config.sketch_size
         self._torch = torch
-        self.net = net
-        self._encoder, self._noise = traced(net, config)
+        self.net = net.make_rowwise()
+        self._frame_tokens = Traced(self.net.encoder, "frame_tokens")
+        self._from_tokens = Traced(self.net.encoder, "from_tokens")
+        self._unet = Traced(self.net.noise)
         self._scheduler = scheduler(config)
-        self._generator = torch.Generator().manual_seed(0)
-        self._frames: deque[np.ndarray] = deque(maxlen=config.context + 1)
-        self._turn = math.radians(30.0)
-        self._sketch: dict[str, Any] = {}
-        self._reset_plan()
-
-    def _reset_plan(self) -> None:
-        self._plan: np.ndarray | None = None  # waypoints in the start frame
-        self._plan_age = 0
-        self._last_pose: np.ndarray | None = None
-        self._last_action = -1
-        self._distances: list[float] = []
+        self._slots: dict[int, Slot] = {}
 
     def reset(self, start: EpisodeStart) -> None:
-        self._generator.manual_seed(int(start.seed))
-        self._turn = math.radians(start.task.turn_degrees)
-        self._frames.clear()
-        self._sketch = {}
-        self._reset_plan()
+        self.reset_batch({0: start})
 
     def act(self, observation: dict[str, Any]) -> int:
+        return self.act_batch({0: observation})[0]
+
+    def reset_batch(self, starts: dict[int, EpisodeStart]) -> None:
+        for number, start in starts.items():
+            generator = self._torch.Generator().manual_seed(int(start.seed))
+            self._slots[number] = Slot(generator, math.radians(start.task.turn_degrees))
+
+    def act_batch(self, observations: dict[int, dict[str, Any]]) -> list[int]:
+        slots = [self._slots[number] for number in observations]
+        views = list(observations.values())
+        poses = [np.asarray(v["pose"], np.float64) for v in views]
+        blocked = [slot.blocked(pose) for slot, pose in zip(slots, poses)]
+        with self._torch.inference_mode():
+            condition = self._condition(slots, views, poses)
+            distances = [float(d) for d in self.net.predict_distance(condition)]
+            going = [i for i, d in enumerate(distances) if d > self.stop_distance]
+            targets = {i: slots[i].target(poses[i], self.reach) for i in going}
+            stale = [i for i in going if blocked[i] or targets[i] is None or slots[i].plan_age >= self.replan_every]
+            if stale:
+                self._replan([slots[i] for i in stale], condition[stale], [poses[i] for i in stale])
+                targets.update({i: slots[i].target(poses[i], self.reach) for i in stale})
+        actions = []
+        for i, (slot, pose, distance) in enumerate(zip(slots, poses, distances)):
+            slot.distances.append(distance)
+            if i in targets:
+                slot.plan_age += 1
+                target = targets[i]
+                # A plan that ends where the agent stands (all waypoints within reach) leaves nothing to follow: turn.
+                action = LEFT if target is None else controller_action(target, slot.turn)
+            else:
+                action = STOP
+            slot.last_action, slot.last_pose = action, pose
+            actions.append(action)
+        return actions
+
+    def _condition(self, slots: list[Slot], views: list[dict[str, Any]], poses: list[np.ndarray]):
+        """The condition (B, token_dim) of each slot's step, its frame's token computed and kept."""
         torch = self._torch
-        pose = np.asarray(observation["pose"], np.float64)
-        depth = np.asarray(observation["depth"][..., 0], np.float32)
-        if not self._frames:
-            self._frames.extend([depth] * self._frames.maxlen)  # the first frame stands in for the missing past
-            sketch = np.ascontiguousarray(observation["sketch"].transpose(2, 0, 1))
-            self._sketch = {
-                "sketch": torch.from_numpy(sketch)[None],
-                **{k: torch.from_numpy(np.asarray(observation[k], np.float32).reshape(1, -1))
-                   for k in ("sketch_start", "sketch_goal", "sketch_heading")},
-            }  # fmt: skip
-        else:
-            self._frames.append(depth)
-        blocked = (
-            self._last_action == FORWARD
-            and self._last_pose is not None
-            and float(np.hypot(*(pose[:2] - self._last_pose[:2]))) < 1e-6
-        )
-        with torch.inference_mode():
-            batch = {
-                "depth": torch.from_numpy(np.stack(self._frames))[None],
-                "pose": torch.from_numpy(pose.astype(np.float32))[None],
-                **self._sketch,
-            }
-            condition = self.net.condition(batch, self._encoder)
-            distance = float(self.net.predict_distance(condition)[0])
-            self._distances.append(distance)
-            if distance <= self.stop_distance:
-                return self._done(STOP, pose)
-            target = self._target(pose)
-            if blocked or target is None or self._plan_age >= self.replan_every:
-                waypoints = self.net.sample(condition, self._scheduler, self._generator, self._noise)[0].numpy()
-                self._plan = to_start_frame(waypoints.astype(np.float64), pose)
-                self._plan_age = 0
-                target = self._target(pose)
-        self._plan_age += 1
-        # A plan that ends where the agent stands (all waypoints within reach) leaves nothing to follow: turn.
-        action = LEFT if target is None else controller_action(target, self._turn)
-        return self._done(action, pose)
+        depth = torch.from_numpy(np.stack([np.asarray(v["depth"][..., 0], np.float32) for v in views]))
+        short = self.config.context + 1 - len(depth)  # the frame CNN's fewest rows: see FloDiffNet.make_rowwise
+        padded = torch.cat([depth, depth.new_zeros(short, *depth.shape[1:])]) if short > 0 else depth
+        tokens = self._frame_tokens(padded)[: len(depth)]
+        windows = []
+        for i, (slot, view) in enumerate(zip(slots, views)):
+            token = tokens[i : i + 1]
+            if slot.tokens is None:  # the first step: its frame stands in for the missing past
+                slot.tokens = deque([token] * self.config.context, maxlen=self.config.context)
+                slot.sketch = self._sketch(view)
+            windows.append(torch.cat([*slot.tokens, token]))
+            slot.tokens.append(token)
+        batch = {
+            "depth": depth,
+            "pose": torch.from_numpy(np.stack(poses).astype(np.float32)),
+            **{key: torch.cat([slot.sketch[key] for slot in slots]) for key in slots[0].sketch},
+        }
+        return self.net.condition_from_tokens(torch.stack(windows), batch, self._from_tokens)
 
-    def _target(self, pose: np.ndarray) -> np.ndarray | None:
-        """The plan's first waypoint beyond ``reach``, in the agent's frame; None without one."""
-        if self._plan is None:
-            return None
-        local = to_agent_frame(self._plan, pose)
-        far = np.nonzero(np.hypot(local[:, 0], local[:, 1]) > self.reach)[0]
-        return local[far[0]] if len(far) else None
+    def _sketch(self, view: dict[str, Any]) -> dict[str, Any]:
+        """A slot's sketch and markers as tensors, rows of one."""
+        torch = self._torch
+        return {
+            "sketch": torch.from_numpy(np.ascontiguousarray(view["sketch"].transpose(2, 0, 1)))[None],
+            **{key: torch.from_numpy(np.asarray(view[key], np.float32).reshape(1, -1))
+               for key in ("sketch_start", "sketch_goal", "sketch_heading")},
+        }  # fmt: skip
 
-    def _done(self, action: int, pose: np.ndarray) -> int:
-        self._last_action = action
-        self._last_pose = pose
-        return action
+    def _replan(self, slots: list[Slot], condition, poses: list[np.ndarray]) -> None:
+        """New plans for ``slots``, sampled together, each with its own generator (what it would draw alone)."""
+        generators = [slot.generator for slot in slots]
+        waypoints = self.net.sample(condition, self._scheduler, generators, self._unet).numpy()
+        for slot, pose, plan in zip(slots, poses, waypoints):
+            slot.plan = to_start_frame(plan.astype(np.float64), pose)
+            slot.plan_age = 0
 
-    def trace(self) -> dict[str, list]:
-        """The distance head's estimate (metres) at every step."""
-        return {"distance": list(self._distances)}
+    def trace(self, slot: int = 0) -> dict[str, list]:
+        """The distance head's estimate (metres) at every step of the slot's episode."""
+        return {"distance": list(self._slots[slot].distances)}

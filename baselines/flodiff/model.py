@@ -15,6 +15,10 @@ floor plan; SkeNa's paper feeds it the sketch in the floor plan's place. As here
 - **Distance head.** An MLP from the condition to the geodesic distance to the goal, metres.
 
 The DDPM noise schedule is ``diffusers``' ``DDPMScheduler`` (``scheduler()``), as FloDiff and NoMaD use it.
+
+The agent computes each frame's token once (``ConditionEncoder.frame_tokens``) and the rest of the condition per step
+(``from_tokens``), on a batch of episodes, a row each, after ``make_rowwise()``: each row then gets the bits a batch of
+one gives, so an episode plays the same alone or batched.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from typing import Any
 
 import torch
 from skena_baselines.common import sketch_to_start_frame
+from skena_baselines.rowwise import rowwise
 from torch import nn
 from torch.nn import functional as F
 
@@ -136,12 +141,23 @@ class ConditionEncoder(nn.Module):
 
     def forward(self, depth: torch.Tensor, sketch: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
         """``depth`` (B, context + 1, H, W) metres, oldest first; ``sketch`` (B, 3, S, S) uint8; ``vector`` (B, 12)."""
-        c = self.config
         b, frames = depth.shape[:2]
-        scaled = depth / c.max_depth
-        tokens = self.frame(scaled.reshape(b * frames, 1, *depth.shape[2:])).reshape(b, frames, -1)
-        current = F.interpolate(scaled[:, -1:], size=(c.sketch_size, c.sketch_size), mode="nearest")
-        sketch_token = self.sketch(torch.cat([sketch.float() / 255.0, current], dim=1))
+        tokens = self.frame_tokens(depth.reshape(b * frames, *depth.shape[2:])).reshape(b, frames, -1)
+        return self.from_tokens(tokens, depth[:, -1], sketch, vector)
+
+    def frame_tokens(self, depth: torch.Tensor) -> torch.Tensor:
+        """(N, token_dim): one token per depth frame (N, H, W), metres. Apart from ``from_tokens`` so that the agent
+        computes a frame's token once, when the frame arrives, and keeps it for the steps it stays in the context."""
+        return self.frame((depth / self.config.max_depth)[:, None])
+
+    def from_tokens(
+        self, tokens: torch.Tensor, current: torch.Tensor, sketch: torch.Tensor, vector: torch.Tensor
+    ) -> torch.Tensor:
+        """The condition from the frames' ``tokens`` (B, context + 1, token_dim), oldest first, and the current
+        frame ``current`` (B, H, W) metres; ``sketch`` and ``vector`` as in ``forward``."""
+        c = self.config
+        scaled = F.interpolate((current / c.max_depth)[:, None], size=(c.sketch_size, c.sketch_size), mode="nearest")
+        sketch_token = self.sketch(torch.cat([sketch.float() / 255.0, scaled], dim=1))
         all_tokens = torch.cat([tokens, sketch_token[:, None], self.vector(vector)[:, None]], dim=1) + self.position
         return self.fuse(all_tokens).mean(dim=1)
 
@@ -246,33 +262,62 @@ class FloDiffNet(nn.Module):
             nn.Linear(config.token_dim, config.token_dim // 2), nn.ReLU(), nn.Linear(config.token_dim // 2, 1)
         )
 
-    def condition(self, batch: dict[str, torch.Tensor], encoder=None) -> torch.Tensor:
-        """The condition of a batch: ``depth`` (B, context + 1, H, W), ``sketch``, ``pose`` and the markers.
+    def condition(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The condition of a batch: ``depth`` (B, context + 1, H, W), ``sketch``, ``pose`` and the markers."""
+        return self.encoder(batch["depth"], batch["sketch"], self._vector(batch))
 
-        ``encoder`` stands in for ``self.encoder`` (a traced copy, in the agent)."""
+    def condition_from_tokens(self, tokens: torch.Tensor, batch: dict[str, torch.Tensor], from_tokens=None):
+        """The same from the frames' tokens (B, context + 1, token_dim; ``ConditionEncoder.frame_tokens``), with
+        ``batch["depth"]`` the current frame alone (B, H, W): the agent keeps each frame's token.
+
+        ``from_tokens`` stands in for ``self.encoder.from_tokens`` (traced copies, in the agent)."""
+        from_tokens = self.encoder.from_tokens if from_tokens is None else from_tokens
+        return from_tokens(tokens, batch["depth"], batch["sketch"], self._vector(batch))
+
+    def _vector(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         c = self.config
-        vector = condition_vector(
+        return condition_vector(
             batch["pose"], batch["sketch_start"], batch["sketch_goal"], batch["sketch_heading"], c.pose_scale
         )
-        return (self.encoder if encoder is None else encoder)(batch["depth"], batch["sketch"], vector)
+
+    def make_rowwise(self) -> FloDiffNet:
+        """This net with the layers of its sketch CNN, pose-and-markers MLP, U-Net and distance head swapped in place
+        for ones that compute a batch row by row as a batch of one does, bit for bit (``skena_baselines.rowwise``):
+        for the agent, which steps episodes batched and must act in each as it would alone. The frame CNN keeps its
+        batched layers: it is called on ``context + 1`` frames or more, which round alike at any number (a frame's
+        token is what it was in the step's batch of context + 1 frames). Training keeps them all. Returns the net."""
+        for part in (self.encoder.sketch, self.encoder.vector, self.noise, self.distance):
+            rowwise(part)
+        return self
 
     def predict_distance(self, condition: torch.Tensor) -> torch.Tensor:
         """(B,) metres to the goal."""
         return self.distance(condition)[:, 0]
 
     @torch.no_grad()
-    def sample(self, condition: torch.Tensor, noise_scheduler, generator: torch.Generator | None = None, noise=None):
+    def sample(
+        self,
+        condition: torch.Tensor,
+        noise_scheduler,
+        generator: torch.Generator | list[torch.Generator] | None = None,
+        noise=None,
+    ) -> torch.Tensor:
         """Waypoints (B, horizon, 2) in metres (agent frame) by running the reverse diffusion from Gaussian noise.
 
-        ``noise`` stands in for ``self.noise`` (the agent passes a traced copy, the same function at half the
+        ``generator``: a ``torch.Generator`` for the whole batch, or a list of one per row, each of which then draws
+        exactly what it would draw for that row alone (the agent's batched re-plans, one episode a row).
+        ``noise`` stands in for ``self.noise`` (the agent passes traced copies, the same function at half the
         Python overhead).
         """
         c = self.config
         noise = self.noise if noise is None else noise
         b = condition.shape[0]
-        x = torch.randn(b, c.horizon, 2, generator=generator)
+        if isinstance(generator, list):
+            x = torch.cat([torch.randn(1, c.horizon, 2, generator=g) for g in generator])
+        else:
+            x = torch.randn(b, c.horizon, 2, generator=generator)
         noise_scheduler.set_timesteps(c.diffusion_steps)
         for t in noise_scheduler.timesteps:
             eps = noise(x, t.reshape(1).expand(b), condition)
-            x = noise_scheduler.step(eps, t, x, generator=generator).prev_sample
+            x = noise_scheduler.step(eps, t, x, generator=generator).prev_sample  # a list: one draw per row
         return x * c.waypoint_scale
