@@ -35,6 +35,7 @@ TIERS: dict[str, set[str]] = {
     "browser": {"test_browser.py"},
     "slow": {
         "test_behaviour.py",
+        "test_batched_agents.py::test_sixteen_slots_that_begin_together_play_as_sixteen_episodes_alone",
         "test_batched_eval.py::test_records_are_the_same_for_any_batch_and_any_workers",
         "test_batched_eval.py::test_the_learned_agents_play_the_same_episodes_batched",
         "test_batched_eval.py::test_a_step_timeout_in_act_batch_fails_the_episodes_in_flight_and_the_run_goes_on",
