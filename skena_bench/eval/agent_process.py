@@ -118,6 +118,14 @@ def blas_threads(n: int) -> Iterator[None]:
                 os.environ.pop(name, None)
 
 
+def _same_array(a: Any, b: Any) -> bool:
+    """Whether ``a`` (what was sent) holds what ``b`` does: the same object, or equal shape, dtype and values."""
+    if a is b:
+        return True
+    return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape and a.dtype == b.dtype
+            and np.array_equal(a, b))  # fmt: skip
+
+
 def _one_line(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}"
 
@@ -283,20 +291,21 @@ class AgentProcess:
         return self._call("reset_batch", starts, "in reset()")
 
     def act_batch(self, observations: dict[int, dict[str, Any]]) -> list[Reply]:
-        """A reply per slot (an action, or why there is none) for ``observations``. The sketch and its markers are
-        the same arrays at every step of an episode: they cross the pipe at its first step, and again only if the
-        env hands other arrays."""
+        """A reply per slot (an action, or why there is none) for ``observations``. The sketch and its markers stay
+        the same through an episode (the env hands a fresh copy at every step, as gymnasium asks): they cross the
+        pipe at its first step, and again only if their content changes (comparing costs microseconds; sending the
+        sketch at every step cost a third of SkeNavigator's step in 16 slots, benchmarks/bench_agent_boundary.py)."""
         messages = {}
         for slot, observation in observations.items():
             message, constant, sent = dict(observation), {}, self._sent.setdefault(slot, {})
             for key in CONSTANT_KEYS:
                 if key in message:
                     value = message.pop(key)
-                    if sent.get(key) is not value:
+                    if not _same_array(sent.get(key), value):
                         constant[key] = value
             if constant:
                 message[SAME] = constant
-                sent.update(constant)
+                sent.update({key: np.array(value, copy=True) for key, value in constant.items()})  # as sent
             messages[slot] = message
         return self._call("act_batch", messages, "in act()")
 
