@@ -3,11 +3,14 @@
     python benchmarks/compare_records.py run --out before.json [--agents random oracle skenavigator flodiff]
         [--episodes 50] [--workers 2]
     python benchmarks/compare_records.py diff before.json after.json
+    python benchmarks/compare_records.py files leaderboard/results results [--names 'flodiff_*.json']
 
 ``run`` evaluates each agent on the first N episodes of every val split with the runner (seed 0, each agent at
 its own sizes) and keeps the episode records; ``diff`` compares two such files record by record on every field
 but the wall time, and exits 1 on any difference, naming the first few. A refactor that claims to change no
-behaviour must give ``no differences``.
+behaviour must give ``no differences``. ``files`` compares results files of the same name in two folders (a
+committed run and its re-run) the same way, where both hold the same episodes; a file whose episodes differ in
+number is reported apart (a control re-run on more episodes: its first records are compared).
 """
 
 from __future__ import annotations
@@ -65,6 +68,24 @@ def differences(before: dict, after: dict) -> list[str]:
     return found
 
 
+def results_as_records(folder: Path, names: str, other: Path) -> tuple[dict, dict]:
+    """Both folders' results files named ``names`` that each holds, as two ``run`` files keyed by file name."""
+    a: dict[str, dict[str, list[dict]]] = {}
+    b: dict[str, dict[str, list[dict]]] = {}
+    for path in sorted(folder.glob(names)):
+        twin = other / path.name
+        if not twin.is_file():
+            continue
+        first, second = json.loads(path.read_text())["episodes"], json.loads(twin.read_text())["episodes"]
+        if len(first) != len(second):
+            print(f"{path.name}: {len(first)} episodes against {len(second)}; the first {min(len(first), len(second))}"
+                  " are compared")  # fmt: skip
+            n = min(len(first), len(second))
+            first, second = first[:n], second[:n]
+        a[path.name], b[path.name] = {"": first}, {"": second}
+    return {"records": a}, {"records": b}
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -77,11 +98,20 @@ def main() -> int:
     d = sub.add_parser("diff", help="compare two files of records")
     d.add_argument("before", type=Path)
     d.add_argument("after", type=Path)
+    f = sub.add_parser("files", help="compare the results files of one name in two folders")
+    f.add_argument("before", type=Path, help="a folder of results files (e.g. leaderboard/results)")
+    f.add_argument("after", type=Path, help="a folder of their re-runs")
+    f.add_argument("--names", default="*.json", help="which files (a glob)")
     args = parser.parse_args()
     if args.command == "run":
         run(args.agents, args.episodes, args.workers, args.out, args.renderer)
         return 0
-    found = differences(json.loads(args.before.read_text()), json.loads(args.after.read_text()))
+    if args.command == "files":
+        before, after = results_as_records(args.before, args.names, args.after)
+        print(f"{len(before['records'])} results files in both folders")
+        found = differences(before, after)
+    else:
+        found = differences(json.loads(args.before.read_text()), json.loads(args.after.read_text()))
     for line in found[:20]:
         print(line)
     if len(found) > 20:
