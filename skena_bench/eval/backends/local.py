@@ -57,8 +57,8 @@ class LocalBackend:
     """Worker processes on this machine (multiprocessing spawn), one per quota, supervised from here.
 
     Workers append their records to the sidecar themselves and die with this process. One that
-    dies or runs past a timeout has its episode recorded as an error and is replaced by a new
-    worker for the rest of its quota.
+    dies or runs past a timeout has each episode it had in flight (``--batch`` of them at most) recorded as an error
+    and is replaced by a new worker for the rest of its quota.
     """
 
     poll = 0.05
