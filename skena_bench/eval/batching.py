@@ -14,7 +14,7 @@ A reply per slot is ``("ok", value)``, ``("invalid", repr of what came back)`` o
 from __future__ import annotations
 
 import traceback
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from typing import Any
 
 from skena_bench.core import as_action
@@ -98,8 +98,10 @@ class NativeBatch:
             actions = self.agent.act_batch(dict(observations))
         except BaseException as exc:  # noqa: BLE001 - as above
             return [("error", error_text(exc))] * len(observations)
-        if not isinstance(actions, Sequence) or isinstance(actions, (str, bytes)):
-            actions = list(actions) if hasattr(actions, "__iter__") and not isinstance(actions, (str, bytes)) else None
+        try:  # a list, a tuple, an array or any iterable of actions; a string is not one
+            actions = None if isinstance(actions, (str, bytes)) else list(actions)
+        except TypeError:
+            actions = None
         if actions is None or len(actions) != len(observations):
             got = "no sequence" if actions is None else f"{len(actions)} actions"
             text = f"ValueError: act_batch returned {got} for {len(observations)} observations; return one per slot"
