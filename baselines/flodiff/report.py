@@ -98,7 +98,8 @@ def model_card(results: dict, weights: Path, machine: str, probe: str) -> str:
         f"![training curve]({AGENT}_curve.png)",
         "",
         "## Evaluation (`bash leaderboard/run_flodiff.sh`: all 400 episodes of each val split; the sketch-shuffle "
-        "controls on the number of episodes the last column gives; ms/step is agent and env together, 2 workers)",
+        "controls on the number of episodes the last column gives; ms/step is agent and env together in one of 2 "
+        "workers, an episode's wall time over the batch it was played in)",
         "",
         "| split | SR % | SPL % | SoftSPL % | DTG m | steps | ms/step | episodes |",
         "|---|---|---|---|---|---|---|---|",

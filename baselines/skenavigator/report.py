@@ -43,7 +43,8 @@ def interval(aggregate: dict[str, float]) -> tuple[float, float]:
 def row(name: str, data: dict[str, Any]) -> str:
     a = data["aggregates"]
     steps = sum(e["steps"] for e in data["episodes"])
-    wall = sum(e["wall_time"] for e in data["episodes"])
+    # an episode's wall time in a batched run is shared with the batch's other episodes, played in lockstep
+    wall = sum(e["wall_time"] for e in data["episodes"]) / data["run"].get("batch", 1)
     ms = 1000 * wall / max(steps, 1)
     return (
         f"| {name} | {a['success']['mean']:.1f} ± {a['success']['ci95']:.1f} "
