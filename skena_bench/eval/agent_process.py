@@ -37,7 +37,7 @@ from gymnasium import spaces
 
 from skena_bench.agents import AgentInfo, EpisodeStart, make_agent
 from skena_bench.errors import RunError, UserError
-from skena_bench.eval.batching import Reply, batched, declared_batch
+from skena_bench.eval.batching import Reply, batched, declared_batch, error_text
 
 POLL = 0.05
 """Seconds between looks at whether the agent's process is still alive while waiting for its answer."""
@@ -192,7 +192,7 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
         try:
             reply = _answer(player, kind, payload)
         except BaseException as exc:  # noqa: BLE001 - as above
-            reply = ("error", f"{_one_line(exc)}\n{traceback.format_exc(limit=4)}")
+            reply = ("error", error_text(exc))
         try:
             conn.send(reply)
         except Exception as exc:  # an answer that cannot cross the pipe (unpicklable trace, say)
