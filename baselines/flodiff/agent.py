@@ -132,7 +132,7 @@ class FloDiffAgent:
     """FloDiff with the sketch in the floor plan's place."""
 
     name = "flodiff"
-    version = "1"
+    version = "2"
     privileged = False
     replan_every = 4
     """Steps a plan is followed before the next one is sampled."""
@@ -166,7 +166,8 @@ class FloDiffAgent:
         self.net = net.make_rowwise()
         self._frame_tokens = Traced(self.net.encoder, "frame_tokens")
         self._from_tokens = Traced(self.net.encoder, "from_tokens")
-        self._unet = Traced(self.net.noise)
+        self._denoise = Traced(self.net.noise, "denoise")
+        self._step_films: dict[int, list] = {}
         self._scheduler = scheduler(config)
         self._slots: dict[int, Slot] = {}
 
@@ -243,7 +244,7 @@ class FloDiffAgent:
     def _replan(self, slots: list[Slot], condition, poses: list[np.ndarray]) -> None:
         """New plans for ``slots``, sampled together, each with its own generator (what it would draw alone)."""
         generators = [slot.generator for slot in slots]
-        waypoints = self.net.sample(condition, self._scheduler, generators, self._unet).numpy()
+        waypoints = self.net.sample(condition, self._scheduler, generators, self._denoise, self._step_films).numpy()
         for slot, pose, plan in zip(slots, poses, waypoints):
             slot.plan = to_start_frame(plan.astype(np.float64), pose)
             slot.plan_age = 0

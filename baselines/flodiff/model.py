@@ -30,7 +30,7 @@ from typing import Any
 
 import torch
 from skena_baselines.common import sketch_to_start_frame
-from skena_baselines.rowwise import rowwise
+from skena_baselines.rowwise import RowGemm, onednn, row_gemm, rowwise
 from torch import nn
 from torch.nn import functional as F
 
@@ -198,7 +198,16 @@ class FiLMResidual(nn.Module):
         self.skip = nn.Conv1d(cin, cout, 1) if cin != cout else nn.Identity()
 
     def forward(self, x: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
-        scale, shift = self.film(cond)[:, :, None].chunk(2, dim=1)
+        return self.modulated(x, self.film(cond))
+
+    def film_linear(self) -> nn.Linear:
+        """The FiLM's linear layer (also inside the row-by-row wrapper of ``FloDiffNet.make_rowwise``)."""
+        layer = self.film[1]
+        return layer.linear if isinstance(layer, RowGemm) else layer
+
+    def modulated(self, x: torch.Tensor, film: torch.Tensor) -> torch.Tensor:
+        """The block with its FiLM output ``film`` (B, 2 * cout) given: scales, then shifts."""
+        scale, shift = film[:, :, None].chunk(2, dim=1)
         h = self.first(x) * (1 + scale) + shift
         return self.second(h) + self.skip(x)
 
@@ -233,21 +242,46 @@ class ConditionalUNet1D(nn.Module):
     def forward(self, sample: torch.Tensor, step: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         """``sample`` (B, horizon, 2); ``step`` (B,); ``condition`` (B, token_dim) -> (B, horizon, 2)."""
         cond = torch.cat([condition, self.step(step)], dim=1)
+        return self.denoise(sample, tuple(block.film(cond) for block in self.film_blocks()))
+
+    def film_blocks(self) -> list[FiLMResidual]:
+        """The FiLM blocks in the order ``denoise`` runs them."""
+        order = [block for blocks, _ in self.down for block in blocks] + list(self.mid)
+        return order + [block for blocks, _ in self.up for block in blocks]
+
+    def denoise(self, sample: torch.Tensor, films: tuple[torch.Tensor, ...]) -> torch.Tensor:
+        """``forward`` with each FiLM block's output given (``film_blocks``' order): (B, horizon, 2)."""
+        films = iter(films)
         x = sample.transpose(1, 2)
         skips = []
         for blocks, downsample in self.down:
             for block in blocks:
-                x = block(x, cond)
+                x = block.modulated(x, next(films))
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
-            x = block(x, cond)
+            x = block.modulated(x, next(films))
         for blocks, upsample in self.up:
             x = torch.cat([x, skips.pop()], dim=1)
             for block in blocks:
-                x = block(x, cond)
+                x = block.modulated(x, next(films))
             x = upsample(x)
         return self.out(x).transpose(1, 2)
+
+    def condition_films(self, condition: torch.Tensor) -> list[torch.Tensor]:
+        """Each FiLM block's output (B, 2 * cout) less its diffusion-step part and bias (``step_films``): a
+        FiLM layer is linear after its elementwise Mish, so the condition's part is computed once per plan, not
+        once per denoising step. Row by row as a batch of one (``rowwise.row_gemm``)."""
+        mish = F.mish(condition)
+        width = condition.shape[1]
+        return [row_gemm(mish, block.film_linear().weight[:, :width], None) for block in self.film_blocks()]
+
+    def step_films(self, step: int, token_dim: int) -> list[torch.Tensor]:
+        """Each FiLM block's diffusion-step part plus its bias (1, 2 * cout), for ``step``: the same for every plan
+        (the agent keeps them)."""
+        mish = F.mish(self.step(torch.tensor([step])))
+        layers = [block.film_linear() for block in self.film_blocks()]
+        return [F.linear(mish, layer.weight[:, token_dim:], layer.bias) for layer in layers]
 
 
 class FloDiffNet(nn.Module):
@@ -286,6 +320,7 @@ class FloDiffNet(nn.Module):
         for the agent, which steps episodes batched and must act in each as it would alone. The frame CNN keeps its
         batched layers: it is called on ``context + 1`` frames or more, which round alike at any number (a frame's
         token is what it was in the step's batch of context + 1 frames). Training keeps them all. Returns the net."""
+        onednn(self.noise)
         for part in (self.encoder.sketch, self.encoder.vector, self.noise, self.distance):
             rowwise(part)
         return self
@@ -300,24 +335,33 @@ class FloDiffNet(nn.Module):
         condition: torch.Tensor,
         noise_scheduler,
         generator: torch.Generator | list[torch.Generator] | None = None,
-        noise=None,
+        denoise=None,
+        step_films: dict[int, list[torch.Tensor]] | None = None,
     ) -> torch.Tensor:
         """Waypoints (B, horizon, 2) in metres (agent frame) by running the reverse diffusion from Gaussian noise.
 
         ``generator``: a ``torch.Generator`` for the whole batch, or a list of one per row, each of which then draws
         exactly what it would draw for that row alone (the agent's batched re-plans, one episode a row).
-        ``noise`` stands in for ``self.noise`` (the agent passes traced copies, the same function at half the
-        Python overhead).
+        The U-Net runs as ``ConditionalUNet1D.denoise`` with its FiLM outputs split in two: the condition's part
+        computed once for the plan, the diffusion step's part kept in ``step_films`` (step -> parts; pass a dict
+        to keep them across plans): ``self.noise``'s function, rounded in another order. ``denoise`` stands in for
+        ``self.noise.denoise`` (the agent passes traced copies, the same function at half the Python overhead).
         """
         c = self.config
-        noise = self.noise if noise is None else noise
+        denoise = self.noise.denoise if denoise is None else denoise
+        step_films = {} if step_films is None else step_films
         b = condition.shape[0]
         if isinstance(generator, list):
             x = torch.cat([torch.randn(1, c.horizon, 2, generator=g) for g in generator])
         else:
             x = torch.randn(b, c.horizon, 2, generator=generator)
+        parts = self.noise.condition_films(condition)
         noise_scheduler.set_timesteps(c.diffusion_steps)
         for t in noise_scheduler.timesteps:
-            eps = noise(x, t.reshape(1).expand(b), condition)
+            step = int(t)
+            if step not in step_films:
+                step_films[step] = self.noise.step_films(step, c.token_dim)
+            films = tuple(part + constant for part, constant in zip(parts, step_films[step]))
+            eps = denoise(x, films)
             x = noise_scheduler.step(eps, t, x, generator=generator).prev_sample  # a list: one draw per row
         return x * c.waypoint_scale
