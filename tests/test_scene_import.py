@@ -169,7 +169,7 @@ def test_bad_files_get_clear_errors(tmp_path, capsys):
     assert scene.bounds()[2] == pytest.approx(8.1, abs=1e-6)
     closet = Scene(name="closet", walls=(Box(-0.1, -0.1, 0, 2.1, 0, 2.5), Box(-0.1, 2, 0, 2.1, 2.1, 2.5),
                                           Box(-0.1, 0, 0, 0, 2, 2.5), Box(2, 0, 0, 2.1, 2, 2.5)))  # fmt: skip
-    with pytest.raises(MeshImportError, match="too small for any episode"):
+    with pytest.raises(MeshImportError, match="no episode fits this storey: the model is only 2.20 x 2.20 m"):
         import_mesh(export_scene(closet, tmp_path / "closet.glb", up="y"))
     assert main(["scenes", "import", str(broken), "--out", str(tmp_path / "o")]) == 2
     assert "cannot be read" in capsys.readouterr().err

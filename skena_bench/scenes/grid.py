@@ -127,7 +127,7 @@ def _box_cells(grid_x0: float, grid_y0: float, cell: float, shape: tuple[int, in
     return slice(r0, r1), slice(c0, c1)
 
 
-def _to_pixels(points: np.ndarray, x0: float, y0: float, cell: float) -> np.ndarray:
+def to_pixels(points: np.ndarray, x0: float, y0: float, cell: float) -> np.ndarray:
     """World (x, y) to fractional pixel coordinates (col, row) for cv2, with 4 bits of subpixel."""
     px = (points - np.array([x0, y0])) / cell - 0.5
     return np.round(px * 16).astype(np.int32)
@@ -156,7 +156,7 @@ def occupancy_slice(scene: SceneGeometry, cell: float, z_low: float, z_high: flo
     if scene.rooms:
         inside = np.zeros(shape, dtype=np.uint8)
         for room in scene.rooms:
-            cv2.fillPoly(inside, [_to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
+            cv2.fillPoly(inside, [to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
         inside_rooms = inside.astype(bool)
     else:
         inside_rooms = np.ones(shape, dtype=bool)
@@ -180,10 +180,12 @@ MESH_SUPERSAMPLE = 8
 def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: float, y0: float, cell: float) -> None:
     """Paint the cells a mesh occupies in the slab ``z_low..z_high``: what its surfaces and its solids cover.
 
-    A *solid* (a watertight connected component: a wall or a piece of furniture modelled as a closed body)
-    occupies its cross-sections, filled, at a few heights of the slab (one body at a time: touching bodies traced
-    as one outline are no simple polygon). A *surface* (the rest: a scan's walls, a table top) occupies where its
-    triangles that cross the slab project, outlines included (a vertical face projects to a line).
+    A *solid* (a watertight connected component of positive volume: a wall or a piece of furniture modelled as a
+    closed body) occupies its cross-sections, filled, at a few heights of the slab (one body at a time: touching
+    bodies traced as one outline are no simple polygon). A *surface* (the rest: a scan's walls, a table top, and a
+    closed shell of negative volume, whose faces point inward: a room modelled with its walls, floor and ceiling,
+    seen from inside) occupies where its triangles that cross the slab project, outlines included (a vertical face
+    projects to a line), each triangle painted on its own (their union).
 
     A cross-section that is an axis-aligned rectangle (a box's) occupies exactly the cells a box does; other
     shapes are painted on a grid ``MESH_SUPERSAMPLE`` times finer (OpenCV fills every fine pixel a polygon
@@ -202,7 +204,7 @@ def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: f
         lo, hi = body.bounds[:, 2]
         if hi <= z_low or lo >= z_high:
             continue
-        if not body.is_watertight:
+        if not body.is_watertight or body.volume < 0:  # open, or a closed shell seen from inside (a room)
             surface_faces.append(faces)
             continue
         for height in np.linspace(max(z_low, lo), min(z_high, hi), 5)[1:-1]:
@@ -218,17 +220,25 @@ def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: f
                     rows, cols = _box_cells(x0, y0, cell, canvas.shape, _Footprint(lo_x, lo_y, hi_x, hi_y))
                     canvas[rows, cols] = 1
                 else:
-                    loops.append(_to_pixels(xy, x0, y0, fine_cell))
+                    loops.append(to_pixels(xy, x0, y0, fine_cell))
             cv2.fillPoly(fine, loops, 1, lineType=cv2.LINE_8, shift=4)
     if surface_faces:
         tri = mesh.vertices[mesh.faces[np.concatenate(surface_faces)]]
         z = tri[:, :, 2]
         hit = (z.max(axis=1) > z_low) & (z.min(axis=1) < z_high)
-        polys = [_to_pixels(t[:, :2], x0, y0, fine_cell) for t in tri[hit]]
+        polys = [to_pixels(t[:, :2], x0, y0, fine_cell) for t in tri[hit]]
+        paint_triangles(fine, polys)
         if polys:
-            cv2.fillPoly(fine, polys, 1, lineType=cv2.LINE_8, shift=4)
             cv2.polylines(fine, polys, True, 1, lineType=cv2.LINE_8, shift=4)
     canvas |= fine.reshape(canvas.shape[0], k, canvas.shape[1], k).any(axis=(1, 3)).astype(np.uint8)
+
+
+def paint_triangles(canvas: np.ndarray, triangles: list[np.ndarray]) -> None:
+    """Paint the union of ``triangles`` (pixel coordinates with 4 bits of subpixel, ``to_pixels``) on ``canvas``,
+    one at a time: one ``cv2.fillPoly`` over them all fills by parity, so where triangles overlap or are duplicated
+    they cancel (a floor of many triangles came out as a checkerboard with holes)."""
+    for triangle in triangles:
+        cv2.fillConvexPoly(canvas, triangle, 1, lineType=cv2.LINE_8, shift=4)
 
 
 def room_id_raster(scene: SceneGeometry, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
@@ -236,7 +246,7 @@ def room_id_raster(scene: SceneGeometry, shape: tuple[int, int], x0: float, y0: 
     ids = np.full(shape, -1, dtype=np.int16)
     for room in scene.rooms:
         mask = np.zeros(shape, dtype=np.uint8)
-        cv2.fillPoly(mask, [_to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
+        cv2.fillPoly(mask, [to_pixels(np.asarray(room.polygon), x0, y0, cell)], 1, shift=4)
         ids[mask.astype(bool)] = room.id
     return ids
 

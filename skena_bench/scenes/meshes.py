@@ -22,6 +22,44 @@ FLOOR_THICKNESS = 0.05
 """Thickness of the floor slab under a scene (its top at z = 0)."""
 
 
+FLOOR_STYLES = ("quad", "fan", "strip", "duplicated")
+"""Ways ``floor_triangles`` cuts a floor, as real models do."""
+
+
+def floor_triangles(bounds: tuple[float, float, float, float], style: str) -> tuple[np.ndarray, np.ndarray]:
+    """(vertices, faces) of a floor at z = 0 over ``bounds``, facing up, cut as ``style`` (``FLOOR_STYLES``):
+    ``quad`` two triangles; ``fan`` from the centre to 40 points along the edges; ``strip`` a 9 x 7 lattice of
+    quads with shared edges; ``duplicated`` that strip twice plus a second, overlapping, offset strip."""
+    x0, y0, x1, y1 = bounds
+    if style == "quad":
+        v = np.array([[x0, y0, 0], [x1, y0, 0], [x1, y1, 0], [x0, y1, 0]], float)
+        return v, np.array([[0, 1, 2], [0, 2, 3]])
+    if style == "fan":
+        t = np.linspace(0, 1, 11)[:-1]
+        edge = np.concatenate([np.stack([x0 + t * (x1 - x0), np.full_like(t, y0)], 1),
+                               np.stack([np.full_like(t, x1), y0 + t * (y1 - y0)], 1),
+                               np.stack([x1 - t * (x1 - x0), np.full_like(t, y1)], 1),
+                               np.stack([np.full_like(t, x0), y1 - t * (y1 - y0)], 1)])  # fmt: skip
+        v = np.vstack([[(x0 + x1) / 2, (y0 + y1) / 2], edge])
+        n = len(edge)
+        faces = np.array([[0, 1 + i, 1 + (i + 1) % n] for i in range(n)])
+        return np.column_stack([v, np.zeros(len(v))]), faces
+    if style not in FLOOR_STYLES:
+        raise ValueError(f"floor style {style!r}; give one of {', '.join(FLOOR_STYLES)}")
+    xs, ys = np.linspace(x0, x1, 10), np.linspace(y0, y1, 8)
+    gx, gy = np.meshgrid(xs, ys)
+    v = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    idx = np.arange(gx.size).reshape(gx.shape)
+    a, b, c, d = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel(), idx[1:, 1:].ravel(), idx[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    if style == "strip":
+        return v, faces
+    shifted = v + [0.37 * (xs[1] - xs[0]), 0.41 * (ys[1] - ys[0]), 0.0]
+    keep = (shifted[:, 0] <= x1) & (shifted[:, 1] <= y1)
+    inner = faces[keep[faces].all(axis=1)]
+    return np.vstack([v, shifted]), np.concatenate([faces, faces[::-1], inner + len(v)])
+
+
 def _box_triangles(box: Box) -> tuple[np.ndarray, np.ndarray]:
     """(8, 3) corners and (12, 3) outward-facing triangles of a box."""
     import trimesh
@@ -42,9 +80,17 @@ def scene_boxes(scene: Scene, floor: bool = True, ceiling: bool = False) -> list
     return boxes
 
 
-def scene_trimesh(scene: Scene, floor: bool = True, ceiling: bool = False) -> trimesh.Trimesh:
-    """One triangle mesh (z up, metres) of every box of ``scene``, each face coloured as its box."""
+def scene_trimesh(scene: Scene, floor: bool | str = True, ceiling: bool = False) -> trimesh.Trimesh:
+    """One triangle mesh (z up, metres) of every box of ``scene``, each face coloured as its box. ``floor``: True
+    for a floor slab (a box), False for none, or a ``FLOOR_STYLES`` name for a floor surface of triangles cut so."""
     import trimesh
+
+    if isinstance(floor, str):
+        boxes = scene_trimesh(scene, floor=False, ceiling=ceiling)
+        v, f = floor_triangles(scene.bounds(), floor)
+        surface = trimesh.Trimesh(v, f, process=False)
+        surface.visual = trimesh.visual.ColorVisuals(surface, face_colors=np.tile([153, 140, 128, 255], (len(f), 1)))
+        return trimesh.util.concatenate([boxes, surface])
 
     vertices, faces, colors = [], [], []
     offset = 0
@@ -59,7 +105,9 @@ def scene_trimesh(scene: Scene, floor: bool = True, ceiling: bool = False) -> tr
     return mesh
 
 
-def export_scene(scene: Scene, path: str | Path, up: str = "z", floor: bool = True, ceiling: bool = False) -> Path:
+def export_scene(
+    scene: Scene, path: str | Path, up: str = "z", floor: bool | str = True, ceiling: bool = False
+) -> Path:
     """Write ``scene``'s boxes as a mesh file (format from the suffix: .glb, .obj, .ply ...), with ``up`` as its up
     axis (``y`` as glTF files have it: x stays, the scene's z becomes y and its y becomes -z)."""
     mesh = scene_trimesh(scene, floor, ceiling)

@@ -37,7 +37,9 @@ from scipy import ndimage
 from skena_bench.config import TaskConfig
 from skena_bench.core import sha256_file
 from skena_bench.errors import InvalidArgument
+from skena_bench.scenes.grid import paint_triangles, to_pixels
 from skena_bench.scenes.import_config import ImportOptions, MeshImportError
+from skena_bench.scenes.import_report import StoreyReport
 from skena_bench.scenes.types import Mesh, Room, Scene, signed_area
 
 FORMATS = (".glb", ".gltf", ".obj", ".ply")
@@ -46,6 +48,10 @@ FLOOR_BIN = 0.05
 """Height bins of the floor histogram, metres."""
 MIN_STOREY = 1.8
 """Floors nearer than this above a lower floor are part of the lower storey (steps, a sunken room)."""
+MIN_WALL_AREA = 1.0
+"""A level above the lowest floor is a storey only with this much wall (m^2) standing on it (``wall_area_above``)."""
+WALL_BAND = (0.3, 1.5)
+"""Heights above a level (metres) where ``wall_area_above`` looks for walls."""
 MAX_EXTENT = 300.0
 """A model wider than this (metres, after --scale) is taken for one in other units."""
 MIN_EPISODE_SPAN = 5.0
@@ -146,8 +152,36 @@ def find_floors(tri: Triangles, min_area: float) -> list[float]:
         height = float(np.average(z[bins == k], weights=areas[up][bins == k]))
         if floors and height - floors[-1] < MIN_STOREY:
             continue
+        if floors and horizontal_area_above(tri, height) >= 0.5 * level_area[k]:
+            tri.notes.append(f"the level at {height:.2f} m lies under a slab less than the agent's height above it "
+                             "(a ceiling's top under the next floor): not a storey")  # fmt: skip
+            continue
+        if floors and wall_area_above(tri, height) < MIN_WALL_AREA:
+            tri.notes.append(f"the level at {height:.2f} m is a roof or a ceiling's top, not a storey: nothing "
+                             f"stands on it (under {MIN_WALL_AREA:.0f} m^2 of walls up to {WALL_BAND[1]:.1f} m "
+                             "above it)")  # fmt: skip
+            continue
         floors.append(height)
     return floors
+
+
+def horizontal_area_above(tri: Triangles, height: float) -> float:
+    """Area (m^2) of the horizontal triangles above ``height`` by more than a floor bin and less than the agent's
+    height: a slab that leaves no room to stand on the level."""
+    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
+    z = tri.vertices[tri.faces][:, :, 2].mean(axis=1)
+    flat = (np.abs(normals[:, 2]) > UPWARD) & (z > height + 2 * FLOOR_BIN) & (z < height + _TASK.agent_height)
+    return float(areas[flat].sum())
+
+
+def wall_area_above(tri: Triangles, height: float) -> float:
+    """Area (m^2) of the near-vertical triangles that reach into the band ``WALL_BAND`` above ``height``: the walls
+    and furniture standing on a level, which a roof or a ceiling slab's top has none of."""
+    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
+    z = tri.vertices[tri.faces][:, :, 2]
+    standing = (np.abs(normals[:, 2]) < 0.3) & (z.max(axis=1) > height + WALL_BAND[0])
+    standing &= z.min(axis=1) < height + WALL_BAND[1]
+    return float(areas[standing].sum())
 
 
 def storey(tri: Triangles, floors: list[float], k: int) -> Triangles:
@@ -183,14 +217,13 @@ def color_meshes(tri: Triangles) -> tuple[Mesh, ...]:
 
 
 def floor_mask(tri: Triangles, shape: tuple[int, int], x0: float, y0: float, cell: float) -> np.ndarray:
-    """bool (H, W): cells under an upward-facing triangle at floor height (z = 0), small seams closed."""
+    """bool (H, W): cells under an upward-facing triangle at floor height (z = 0), small seams closed: the union of
+    the floor's triangles, however the floor is cut (one polygon, a fan, strips with shared edges, duplicates)."""
     normals, _ = face_normals_and_areas(tri.vertices, tri.faces)
     pts = tri.vertices[tri.faces]
     at_floor = (normals[:, 2] > UPWARD) & (np.abs(pts[:, :, 2]).max(axis=1) < 2 * FLOOR_BIN)
     canvas = np.zeros(shape, np.uint8)
-    polys = [np.round(((t[:, :2] - [x0, y0]) / cell - 0.5) * 16).astype(np.int32) for t in pts[at_floor]]
-    if polys:
-        cv2.fillPoly(canvas, polys, 1, lineType=cv2.LINE_8, shift=4)
+    paint_triangles(canvas, [to_pixels(t[:, :2], x0, y0, cell) for t in pts[at_floor]])  # their union
     return ndimage.binary_closing(canvas.astype(bool), structure=np.ones((3, 3)), iterations=2) | canvas.astype(bool)
 
 
@@ -235,10 +268,15 @@ def free_space_span(free: np.ndarray, cell: float) -> float:
     return float(math.hypot(np.ptp(rows) + 1, np.ptp(cols) + 1) * cell)
 
 
-def build_storey_scene(tri: Triangles, name: str, rooms: tuple[Room, ...] | None, source: dict[str, Any]) -> Scene:
-    """A scene of one storey's triangles: colour meshes, rooms (watershed when ``rooms`` is None), ceiling."""
+def build_storey_scene(
+    tri: Triangles, name: str, rooms: tuple[Room, ...] | None, source: dict[str, Any],
+    report: StoreyReport | None = None,
+) -> Scene:  # fmt: skip
+    """A scene of one storey's triangles: colour meshes, rooms (watershed when ``rooms`` is None), ceiling.
+    ``report`` (when given) is filled with what was found, the refusal's cause included (MeshImportError)."""
     from skena_bench.scenes.grid import FLOOR_CLEARANCE, occupancy_slice
 
+    report = report if report is not None else StoreyReport(name, 0.0, (0.0, 0.0, 0.0))
     meshes = color_meshes(tri)
     top = float(tri.vertices[:, 2].max())
     ceiling = min(max(top, 2.0), 6.0)
@@ -247,18 +285,59 @@ def build_storey_scene(tri: Triangles, name: str, rooms: tuple[Room, ...] | None
     occupied, _, x0, y0 = occupancy_slice(bare, cell, FLOOR_CLEARANCE, _TASK.agent_height)
     floor = floor_mask(tri, occupied.shape, x0, y0, cell)
     free = floor & ~occupied
-    radius_cells = int(math.ceil(_TASK.agent_radius / cell))
-    reachable = ndimage.binary_erosion(free, structure=np.ones((3, 3)), iterations=radius_cells)
-    span = free_space_span(reachable, cell)
+    clearance = ndimage.distance_transform_edt(free) * cell - cell * math.sqrt(2) / 2  # as navigability_grid's
+    shrunk = clearance >= _TASK.agent_radius
+    report.floor_area, report.free_area = float(floor.sum() * cell**2), float(free.sum() * cell**2)
+    report.shrunk_area = float(shrunk.sum() * cell**2)
+    report.ignored += ignored_above(tri, _TASK.agent_height)
+    lattice = (x0, y0, cell)
+    span = free_space_span(shrunk, cell)
     if span < MIN_EPISODE_SPAN:
-        raise MeshImportError(
-            f"{name}: the free floor is too small for any episode: its largest free area, for an agent of radius "
-            f"{_TASK.agent_radius} m, spans {span:.1f} m and an episode needs {MIN_EPISODE_SPAN:.0f} m (free floor "
-            f"{free.sum() * cell * cell:.1f} m^2). Is the scale right (--scale), and is this the right floor?"
-        )
+        report.measure_regions(shrunk, occupied, None, lattice)
+        report.layers = (floor, occupied, shrunk, lattice)
+        report.refusal = refusal_cause(report, span)
+        raise MeshImportError(f"{name}: no episode fits this storey: {report.refusal}")
     if rooms is None:
         rooms = watershed_rooms(free, (x0, y0, cell), floor, bounds=bare.bounds())
-    return Scene(name=name, meshes=meshes, rooms=rooms, ceiling_height=ceiling, source=source)
+    scene = Scene(name=name, meshes=meshes, rooms=rooms, ceiling_height=ceiling, source=source)
+    grid = scene.navigability()
+    report.navigable_area, report.rooms = float(grid.navigable.sum() * cell**2), len(rooms)
+    if grid.shape == occupied.shape and (grid.x0, grid.y0) == (x0, y0):
+        report.measure_regions(grid.navigable, occupied, grid.room_ids, lattice)
+        report.layers = (floor, occupied, grid.navigable, lattice)
+    return scene
+
+
+def ignored_above(tri: Triangles, height: float) -> list[str]:
+    """What of a storey lies wholly above the agent's ``height`` and so never blocks it, in words."""
+    z = tri.vertices[tri.faces][:, :, 2]
+    above = z.min(axis=1) >= height
+    if not above.any():
+        return []
+    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
+    ceiling = float(areas[above & (normals[:, 2] < -UPWARD)].sum())
+    what = f", {ceiling:.1f} m^2 of it facing down (a ceiling)" if ceiling >= 1.0 else ""
+    return [f"{int(above.sum()):,} triangles wholly above the agent's height ({height} m){what}: they never block"]
+
+
+def refusal_cause(report: StoreyReport, span: float) -> str:
+    """Why a storey holds no episode, from its numbers: the first of a model too small for metres, no floor, a floor
+    under geometry, a free floor in pieces."""
+    x, y, _ = report.extent
+    need = f"an episode needs a free area {MIN_EPISODE_SPAN:.0f} m across for an agent of radius {_TASK.agent_radius} m"
+    if max(x, y) < MIN_EPISODE_SPAN * 1.5:
+        return (f"the model is only {x:.2f} x {y:.2f} m across, and {need}: if it is not in metres, pass --scale "
+                "(0.01 for centimetres, 0.001 for millimetres)")  # fmt: skip
+    if report.floor_area < 1.0:
+        return (f"almost no floor at this height ({report.floor_area:.1f} m^2 of upward-facing triangles under a "
+                f"{x:.1f} x {y:.1f} m model): is the up axis right (--up y or --up z)?")  # fmt: skip
+    if report.free_area < 0.2 * report.floor_area:
+        return (f"{1 - report.free_area / report.floor_area:.0%} of the {report.floor_area:.1f} m^2 floor lies under "
+                "geometry between the step height and the agent's height, so the rooms are taken for solid: a slab "
+                "or a closed body at that height? (" + need + ")")  # fmt: skip
+    pieces = ", ".join(f"{r.area:.1f}" for r in report.regions[:5]) or "none"
+    return (f"the free floor ({report.free_area:.1f} m^2) is in pieces too small: the largest region spans "
+            f"{span:.1f} m and {need} (regions, m^2: {pieces}); the figure shows where")  # fmt: skip
 
 
 def watershed_rooms(
@@ -298,8 +377,11 @@ def watershed_rooms(
     return tuple(rooms)
 
 
-def import_mesh(path: str | Path, options: ImportOptions | None = None) -> tuple[list[Scene], list[str]]:
-    """The scenes of a mesh file (one per storey, or the one ``options.floor`` names) and notes on what was assumed."""
+def import_mesh(
+    path: str | Path, options: ImportOptions | None = None, reports: list[StoreyReport] | None = None
+) -> tuple[list[Scene], list[str]]:
+    """The scenes of a mesh file (one per storey, or the one ``options.floor`` names) and notes on what was assumed.
+    ``reports``, when given, gets a ``StoreyReport`` per storey tried, refused ones included."""
     options = options or ImportOptions()
     options.check()
     path = Path(path)
@@ -338,8 +420,11 @@ def import_mesh(path: str | Path, options: ImportOptions | None = None) -> tuple
         source = {"importer": "skena-bench", "file": path.name, "sha256": digest, "up": up, "scale": options.scale,
                   "floor": k, "floor_height": round(floors[k], 6),
                   "rooms": "house file" if rooms else "watershed"}  # fmt: skip
+        report = StoreyReport(name, floors[k], tuple(float(v) for v in np.ptp(part.vertices, axis=0)))
+        if reports is not None:
+            reports.append(report)
         try:
-            scenes.append(build_storey_scene(part, name, rooms, source))
+            scenes.append(build_storey_scene(part, name, rooms, source, report))
         except MeshImportError as exc:
             if options.floor is not None:
                 raise
@@ -348,6 +433,14 @@ def import_mesh(path: str | Path, options: ImportOptions | None = None) -> tuple
     if not scenes:
         raise problems[0]
     return scenes, notes
+
+
+def _log_report(report: StoreyReport, out: Path, log) -> None:
+    """Draw the report's figure into ``out`` (``<name>.import.png``) and log its lines."""
+    if report.layers is not None:
+        report.figure(out / f"{report.name}.import.png", *report.layers)
+    for line in report.lines():
+        log(line)
 
 
 def mesh_files(paths: list[str | Path]) -> list[Path]:
@@ -382,9 +475,17 @@ def import_scenes(paths: list[str | Path], out: str | Path, options: ImportOptio
     written = []
     made: dict[str, Path] = {}
     for path in mesh_files(paths):
-        scenes, notes = import_mesh(path, options)
+        reports: list[StoreyReport] = []
+        try:
+            scenes, notes = import_mesh(path, options, reports)
+        except MeshImportError:
+            for report in reports:  # what each storey had, before the refusal that ends the command
+                _log_report(report, out, log)
+            raise
         for note in notes:
             log(f"{path.name}: {note}")
+        for report in reports:
+            _log_report(report, out, log)
         for scene in scenes:
             if scene.name in made:
                 raise MeshImportError(f"{made[scene.name]} and {path} both give the scene name {scene.name!r}; "
