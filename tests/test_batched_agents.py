@@ -17,7 +17,7 @@ import math
 
 import pytest
 import torch
-from skena_baselines.rowwise import PerRow, rowwise
+from skena_baselines.rowwise import PerRow, onednn, rowwise
 
 from skena_bench.agents import EpisodeStart, make_agent
 from skena_bench.env import SkeNaEnv
@@ -155,12 +155,23 @@ def test_rowwise_layers_give_each_row_the_bits_of_a_batch_of_one():
         (torch.nn.Conv1d(64, 64, 3, stride=2, padding=1), (64, 8)),
         (torch.nn.Conv1d(256, 64, 1), (256, 4)),
         (torch.nn.ConvTranspose1d(64, 64, 4, stride=2, padding=1), (64, 4)),
+        (torch.nn.Linear(67, 32), (81, 67)),
+        (torch.nn.Linear(12, 2), (12,)),  # below the size ATen hands to MKL: looped
     ]
     with torch.inference_mode():
         for layer, shape in layers:
             x = torch.randn(16, *shape)
             alone = torch.cat([layer(x[i : i + 1]) for i in range(16)])
             assert torch.equal(rowwise(torch.nn.Sequential(layer))(x), alone), layer
+        # FloDiff's U-Net convolutions in oneDNN at every batch size: a row's bits, whatever its batch
+        for layer, shape in [(torch.nn.Conv1d(64, 64, 3, padding=1), (64, 8)), (torch.nn.Conv1d(2, 64, 3, padding=1),
+                             (2, 8)), (torch.nn.Conv1d(128, 64, 1), (128, 4)),
+                             (torch.nn.ConvTranspose1d(64, 64, 4, stride=2, padding=1), (64, 4))]:  # fmt: skip
+            fast = onednn(torch.nn.Sequential(layer))
+            x = torch.randn(16, *shape)
+            alone = torch.cat([fast(x[i : i + 1]) for i in range(16)])
+            assert torch.equal(fast(x), alone) and torch.equal(fast(x[:5]), alone[:5]), layer
+            assert torch.allclose(fast(x), layer(x), atol=1e-5)  # the layer's function
         gru, x, h = torch.nn.GRU(40, 512), torch.randn(1, 16, 40), torch.randn(1, 16, 512)
         alone = [gru(x[:, i : i + 1], h[:, i : i + 1]) for i in range(16)]
         out, state = PerRow(gru, dim=1)(x, h)  # time first: the batch is dimension 1

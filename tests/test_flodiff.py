@@ -73,6 +73,29 @@ def test_the_condition_steers_the_noise_prediction_and_sampling_is_seeded_and_cl
     assert a.abs().max() <= config.waypoint_scale + 1e-6  # clipped samples, in metres
 
 
+def test_the_split_film_sampler_computes_the_trained_networks_function():
+    """The agent's U-Net path (FiLM's condition part once per plan, the step's part kept, convolutions in oneDNN:
+    ``make_rowwise``) is the trained ``forward`` rounded in another order: equal to 1e-5, and its samples the ones
+    the network with its plain layers draws from the same noise, to 1e-4 m."""
+    torch.manual_seed(0)
+    config = FloDiffConfig()
+    net = FloDiffNet(config).eval()
+    x, cond = torch.randn(5, config.horizon, 2), torch.randn(5, config.token_dim)
+    with torch.inference_mode():
+        films = [c + s for c, s in zip(net.noise.condition_films(cond), net.noise.step_films(4, config.token_dim))]
+        expected = net.noise(x, torch.full((5,), 4), cond)
+        assert torch.allclose(net.noise.denoise(x, tuple(films)), expected, atol=1e-5)
+        noise_scheduler = scheduler(config)
+        reference = net.sample(cond, noise_scheduler, torch.Generator().manual_seed(3))
+        fast = FloDiffNet(config)
+        fast.load_state_dict(net.state_dict())
+        fast = fast.eval().make_rowwise()
+        kept: dict[int, list] = {}
+        got = fast.sample(cond, noise_scheduler, torch.Generator().manual_seed(3), step_films=kept)
+        assert torch.allclose(got, reference, atol=1e-4)
+        assert sorted(kept) == sorted(int(t) for t in noise_scheduler.timesteps)  # a step part per diffusion step
+
+
 # -- the training windows -------------------------------------------------------------------------------------------
 
 

@@ -140,4 +140,5 @@ def test_a_refusal_names_its_cause_and_prints_the_report(tmp_path, capsys):
     assert "under geometry between the step height and the agent's height" in captured.err
     assert "--scale" not in captured.err
     assert "REFUSED" in captured.out and "cause:" in captured.out
+    assert "slab.obj: 1 floor(s) at 0.00 m" in captured.out  # the notes on the file, printed on refusal too
     assert (tmp_path / "s" / "slab.import.png").is_file()

@@ -15,9 +15,16 @@ frame, odometry pose, markers) and the distance head's estimate, and:
 Batched (``reset_batch`` / ``act_batch``, see ``skena_bench.agents``): each slot keeps its own episode (frame tokens,
 sketch, plan, generator, distances); a step computes the frame tokens, the conditions and the distances of the
 slots that play in one pass, and the plans of those that re-plan in one sampling, each slot's noise drawn from its
-own generator. The network's layers are swapped for row-by-row ones (``FloDiffNet.make_rowwise``): every row gets
-the bits a batch of one gives, so an episode's actions depend neither on the batch nor on the episodes beside it.
-``reset`` and ``act`` are a batch of one, in slot 0.
+own generator. The network's layers are swapped for ones whose every row gets the same bits at any batch size
+(``FloDiffNet.make_rowwise``: linear layers a row's own product each, the U-Net's convolutions in oneDNN), so an
+episode's actions depend neither on the batch nor on the episodes beside it. ``reset`` and ``act`` are a batch of
+one, in slot 0.
+
+Version 2 (this one) computes the trained network's function in another order than version 1 did: the U-Net's
+convolutions in oneDNN at batch 1 too, and each FiLM layer split into the condition's part (once per plan) and the
+diffusion step's part (kept per step; ``FloDiffNet.sample``). Outputs differ from version 1's in the last bits, so
+its episodes were re-run; its agent time per step in 16 slots is about two thirds of version 1's
+(``benchmarks/bench_agent_batch.py``).
 
 ``trace()`` gives the distance head's estimate per step, for the runner's ``--record``.
 """

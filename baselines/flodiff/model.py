@@ -316,8 +316,9 @@ class FloDiffNet(nn.Module):
 
     def make_rowwise(self) -> FloDiffNet:
         """This net with the layers of its sketch CNN, pose-and-markers MLP, U-Net and distance head swapped in place
-        for ones that compute a batch row by row as a batch of one does, bit for bit (``skena_baselines.rowwise``):
-        for the agent, which steps episodes batched and must act in each as it would alone. The frame CNN keeps its
+        for ones that give a row the same bits at any batch size (``skena_baselines.rowwise``: ``rowwise`` for the
+        linear layers and the sketch CNN, ``onednn`` for the U-Net's convolutions, at batch 1 too): for the agent,
+        which steps episodes batched and must act in each as it would alone. The frame CNN keeps its
         batched layers: it is called on ``context + 1`` frames or more, which round alike at any number (a frame's
         token is what it was in the step's batch of context + 1 frames). Training keeps them all. Returns the net."""
         onednn(self.noise)

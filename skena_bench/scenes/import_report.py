@@ -68,6 +68,8 @@ class StoreyReport:
     refusal: str | None = None
     """Why the storey gives no scene; None when it does."""
     figure_path: Path | None = None
+    file_notes: list[str] = field(default_factory=list, repr=False)
+    """The notes on the whole file (up axis, floors found), shared by its storeys' reports."""
     layers: tuple | None = field(default=None, repr=False)
     """(floor, occupied, navigable, (x0, y0, cell)) for ``figure``: set by the import."""
 

@@ -60,6 +60,22 @@ def floor_triangles(bounds: tuple[float, float, float, float], style: str) -> tu
     return np.vstack([v, shifted]), np.concatenate([faces, faces[::-1], inner + len(v)])
 
 
+def floor_rectangles(scene: Scene, under_walls: float = 0.1) -> list[tuple[float, float, float, float]]:
+    """Where a scene's floor lies: each room's bounding rectangle grown by ``under_walls`` (so that the floor runs
+    under the walls and through the doorways between rooms), within the scene's bounds; the bounds for a scene
+    without rooms. A floor over the whole bounds would overhang the walls of an apartment with a corner cut away,
+    navigable floor outside it that its box scene does not have."""
+    x0, y0, x1, y1 = scene.bounds()
+    if not scene.rooms:
+        return [(x0, y0, x1, y1)]
+    out = []
+    for room in scene.rooms:
+        xy = np.asarray(room.polygon)
+        (a, b), (c, d) = xy.min(axis=0) - under_walls, xy.max(axis=0) + under_walls
+        out.append((max(float(a), x0), max(float(b), y0), min(float(c), x1), min(float(d), y1)))
+    return out
+
+
 def _box_triangles(box: Box) -> tuple[np.ndarray, np.ndarray]:
     """(8, 3) corners and (12, 3) outward-facing triangles of a box."""
     import trimesh
@@ -69,11 +85,13 @@ def _box_triangles(box: Box) -> tuple[np.ndarray, np.ndarray]:
 
 
 def scene_boxes(scene: Scene, floor: bool = True, ceiling: bool = False) -> list[Box]:
-    """The scene's walls and obstacles, plus a floor slab over its bounds (and a ceiling slab) when asked."""
+    """The scene's walls and obstacles, plus a floor slab under its rooms (``floor_rectangles``) and a ceiling slab
+    over its bounds, when asked."""
     boxes = [*scene.walls, *scene.obstacles]
     x0, y0, x1, y1 = scene.bounds()
     if floor:
-        boxes.append(Box(x0, y0, -FLOOR_THICKNESS, x1, y1, 0.0, color=(0.6, 0.55, 0.5), label="floor"))
+        boxes += [Box(a, b, -FLOOR_THICKNESS, c, d, 0.0, color=(0.6, 0.55, 0.5), label="floor")
+                  for a, b, c, d in floor_rectangles(scene)]  # fmt: skip
     if ceiling:
         h = scene.ceiling_height
         boxes.append(Box(x0, y0, h, x1, y1, h + FLOOR_THICKNESS, color=scene.ceiling_color, label="ceiling"))
@@ -87,7 +105,10 @@ def scene_trimesh(scene: Scene, floor: bool | str = True, ceiling: bool = False)
 
     if isinstance(floor, str):
         boxes = scene_trimesh(scene, floor=False, ceiling=ceiling)
-        v, f = floor_triangles(scene.bounds(), floor)
+        parts = [floor_triangles(rectangle, floor) for rectangle in floor_rectangles(scene)]
+        offsets = np.cumsum([0] + [len(v) for v, _ in parts[:-1]])
+        v = np.concatenate([v for v, _ in parts])
+        f = np.concatenate([f + o for (_, f), o in zip(parts, offsets)])
         surface = trimesh.Trimesh(v, f, process=False)
         surface.visual = trimesh.visual.ColorVisuals(surface, face_colors=np.tile([153, 140, 128, 255], (len(f), 1)))
         return trimesh.util.concatenate([boxes, surface])

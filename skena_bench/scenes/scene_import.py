@@ -421,6 +421,7 @@ def import_mesh(
                   "floor": k, "floor_height": round(floors[k], 6),
                   "rooms": "house file" if rooms else "watershed"}  # fmt: skip
         report = StoreyReport(name, floors[k], tuple(float(v) for v in np.ptp(part.vertices, axis=0)))
+        report.file_notes = notes
         if reports is not None:
             reports.append(report)
         try:
@@ -479,7 +480,9 @@ def import_scenes(paths: list[str | Path], out: str | Path, options: ImportOptio
         try:
             scenes, notes = import_mesh(path, options, reports)
         except MeshImportError:
-            for report in reports:  # what each storey had, before the refusal that ends the command
+            for note in reports[0].file_notes if reports else []:  # what was assumed, and what each storey had
+                log(f"{path.name}: {note}")
+            for report in reports:
                 _log_report(report, out, log)
             raise
         for note in notes:
