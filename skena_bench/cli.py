@@ -61,7 +61,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def _dataset_build(args: argparse.Namespace) -> int:
-    from skena_bench.dataset.build import build_dataset
+    from skena_bench.dataset.build import SceneSkipped, build_dataset
     from skena_bench.dataset.generate import DatasetConfig
     from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION
 
@@ -76,16 +76,27 @@ def _dataset_build(args: argparse.Namespace) -> int:
         config = DatasetConfig.with_scene_count(args.scenes, **extra)
     else:
         config = DatasetConfig(**extra)
-    manifest = build_dataset(
-        args.out or f"{DATASET_NAME}-v{DATASET_VERSION}",
-        config,
-        materialise_train=args.train_episodes,
-        workers=args.workers,
-        overwrite=args.overwrite,
-        backend=args.backend,
-        address=args.address,
-        scene_dir=args.scene_dir,
-    )
+    with warnings.catch_warnings():  # a skipped scene is a note for the user, printed as the build skips it
+        shown = warnings.showwarning
+
+        def note(message: Warning | str, category: type[Warning], *rest: object) -> None:
+            if issubclass(category, SceneSkipped):
+                print(f"skena-bench dataset build: note: {message}", file=sys.stderr, flush=True)
+            else:
+                shown(message, category, *rest)
+
+        warnings.simplefilter("always", SceneSkipped)
+        warnings.showwarning = note
+        manifest = build_dataset(
+            args.out or f"{DATASET_NAME}-v{DATASET_VERSION}",
+            config,
+            materialise_train=args.train_episodes,
+            workers=args.workers,
+            overwrite=args.overwrite,
+            backend=args.backend,
+            address=args.address,
+            scene_dir=args.scene_dir,
+        )
     print(f"wrote {manifest}")
     from skena_bench.core import sha256_file
     from skena_bench.dataset.store import EMBEDDED_ROOT

@@ -8,23 +8,25 @@ same files and checksums.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import os
 import shutil
 import signal
+import warnings
 from collections import Counter
 from collections.abc import Callable, Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack, closing, contextmanager
 from pathlib import Path
 from types import ModuleType
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 from tqdm import tqdm
 
 from skena_bench.cluster import check_address, ordered_map, ray_session
-from skena_bench.config import TASK_VERSION
+from skena_bench.config import TASK_VERSION, TaskConfig
 from skena_bench.core import Episode, SketchStyle, sha256_file
 from skena_bench.dataset.generate import DatasetConfig, episode_draws, generate_episode
 from skena_bench.dataset.manifest import (
@@ -33,9 +35,11 @@ from skena_bench.dataset.manifest import (
     MANIFEST,
     Manifest,
     SceneEntry,
+    SkippedScene,
     SplitEntry,
     dataset_hash,
 )
+from skena_bench.dataset.sampling import NoEpisodeFound, scene_feasibility
 from skena_bench.dataset.scene_sources import PROCEDURAL, ImportedScenes, SceneSource
 from skena_bench.errors import InvalidArgument, RunInterrupted, UserError
 from skena_bench.scenes.procedural import GENERATOR_VERSION
@@ -70,16 +74,22 @@ def make_episode(
 
 def _val_worker(
     args: tuple[DatasetConfig, str, int, SceneSource],
-) -> tuple[int, dict[str, Any], dict[str, Any], Counter]:
+) -> tuple[int, dict[str, Any], dict[str, Any], Counter] | NoEpisodeFound:
     config, group, index, scenes = args
     counts: Counter = Counter()
-    episode, sketches = make_episode(config, group, index, counts, scenes.scene)
+    try:
+        episode, sketches = make_episode(config, group, index, counts, scenes.scene)
+    except NoEpisodeFound as exc:  # returned, not raised: the build skips the scene (``_results``)
+        return exc
     return index, episode.to_dict(), {k: _sketch_payload(v) for k, v in sketches.items()}, counts
 
 
-def _train_worker(args: tuple[DatasetConfig, str, int, SceneSource]) -> dict[str, Any]:
+def _train_worker(args: tuple[DatasetConfig, str, int, SceneSource]) -> dict[str, Any] | NoEpisodeFound:
     config, group, index, scenes = args
-    return generate_episode(config, group, index, scene_of=scenes.scene).to_dict()
+    try:
+        return generate_episode(config, group, index, scene_of=scenes.scene).to_dict()
+    except NoEpisodeFound as exc:
+        return exc
 
 
 def _sketch_payload(sketch: Sketch) -> dict[str, Any]:
@@ -136,6 +146,17 @@ def _ordered(tasks: list, worker, workers: int, desc: str, progress: bool, ray: 
         bar.close()
 
 
+def _results(tasks: list, worker, workers: int, desc: str, progress: bool, ray: ModuleType | None) -> Iterator:
+    """``_ordered``'s results, raising the ``NoEpisodeFound`` a worker returned for a scene it found unusable (a
+    worker returns it rather than raising it, so that it reaches the build the same way from processes and Ray
+    tasks); the workers and the progress bar are stopped before it is raised."""
+    with closing(_ordered(tasks, worker, workers, desc, progress, ray)) as results:
+        for result in results:
+            if isinstance(result, NoEpisodeFound):
+                raise result
+            yield result
+
+
 def train_episodes(config: DatasetConfig, count: int, start: int = 0) -> Iterator[Episode]:
     """Train episodes ``start .. start+count-1`` (generated on demand, always the same for an index)."""
     for index in range(start, start + count):
@@ -144,6 +165,16 @@ def train_episodes(config: DatasetConfig, count: int, start: int = 0) -> Iterato
 
 class OutputInUse(UserError, FileExistsError):
     """``--out`` (or the ``<out>.partial`` beside it) holds something a build will not replace."""
+
+
+class NoUsableScene(InvalidArgument):
+    """Every scene of a build (or every seen, or every unseen one) cannot yield an episode: the build is refused,
+    the message naming each scene and why."""
+
+
+class SceneSkipped(UserWarning):
+    """A scene of a build cannot yield an episode and is left out while other scenes remain: a note naming it and
+    why (``skena-bench dataset build`` prints it as a note)."""
 
 
 PARTIAL = ".partial"
@@ -173,6 +204,13 @@ def build_dataset(
     Ray task, ``workers`` of them submitted at a time (None: twice the cluster's CPUs), on the cluster at
     ``address`` (see ``skena_bench.cluster.ray_session``; None: a Ray local to this build). The same files either way.
 
+    Every scene is checked first (``sampling.scene_feasibility``: is there floor enough for an episode under the
+    config's constraints?), before any episode is drawn. One that fails is left out with a ``SceneSkipped`` warning
+    naming it and why, and the manifest lists it (``skipped``); so is one whose episode draws still find nothing
+    (``sampling.NoEpisodeFound``), its episode lists drawn again without it (the lists whose scenes did not change
+    are kept). When no scene, or no seen or no unseen scene, remains the build is refused (``NoUsableScene``,
+    naming every scene left out and why).
+
     A build never destroys what it did not make. It writes into ``<out>.partial``, a folder it makes itself (one
     already there is refused, left as it is), and moves the finished dataset into place. ``out`` must be new, an
     empty folder, or a dataset (replaced only with ``overwrite``, which removes the old dataset's own files, those
@@ -197,21 +235,89 @@ def build_dataset(
         if needed > count:
             raise InvalidArgument(f"--scene-dir {scene_dir} holds {count} scene(s); the config numbers {needed}")
     target, old_files = _check_out(Path(out), overwrite)
+    plan = _usable_scenes(cfg, scenes, scene_dir)  # before any episode work: a note per skipped scene
     tmp = target.with_name(target.name + PARTIAL)
     try:
         if backend == "local":
-            _build_in(tmp, cfg, materialise_train, workers or 1, progress, None, scenes)
+            _build_in(tmp, plan, materialise_train, workers or 1, progress, None, scenes)
         else:
             with ExitStack() as session:
                 ray = session.enter_context(ray_session(address, workers or os.cpu_count() or 1,
                                                         "dataset build --backend ray"))  # fmt: skip
                 in_flight = workers or 2 * max(1, int(ray.cluster_resources().get("CPU", 1)))
-                _build_in(tmp, cfg, materialise_train, in_flight, progress, ray, scenes)
+                _build_in(tmp, plan, materialise_train, in_flight, progress, ray, scenes)
     except KeyboardInterrupt:
         raise RunInterrupted(f"dataset build interrupted (Ctrl-C): {out} was not touched and nothing of this build "
                              f"is left ({out}{PARTIAL} removed); run the command again to build") from None  # fmt: skip
     _move_into_place(tmp, target, old_files, Path(out))
     return Path(out) / MANIFEST
+
+
+@dataclasses.dataclass
+class _Plan:
+    """What a build draws from: the config (its scene lists without the scenes left out), the scenes left out, and
+    the name of each scene number (to find the number of a scene whose draws failed)."""
+
+    config: DatasetConfig
+    skipped: dict[str, SkippedScene]
+    names: dict[int, str]
+    where: str
+    """The scenes as the user gave them, for messages: ``--scene-dir DIR`` or ``the procedural scenes``."""
+    imported: bool
+
+    def skip(self, failed: list[tuple[int, str]], when: str = "") -> None:
+        """Leave out each scene of ``failed`` (its number, the reason): a ``SceneSkipped`` note each, or
+        ``NoUsableScene`` naming every scene left out when no seen or no unseen scene would remain."""
+        for number, reason in failed:
+            group: Literal["seen", "unseen"] = "seen" if number in self.config.seen_scenes else "unseen"
+            self.skipped[self.names[number]] = SkippedScene(seed=number, group=group, reason=reason)
+        out = {number for number, _ in failed}
+        seen = tuple(n for n in self.config.seen_scenes if n not in out)
+        unseen = tuple(n for n in self.config.unseen_scenes if n not in out)
+        if not seen or not unseen:
+            raise NoUsableScene(self._refusal(seen, unseen))
+        self.config = dataclasses.replace(self.config, seen_scenes=seen, unseen_scenes=unseen)
+        for number, reason in failed:
+            e = self.skipped[self.names[number]]
+            warnings.warn(f"scene {self.names[number]!r} (scene {number}, {e.group}) skipped{when}: it cannot yield "
+                          f"an episode: {reason}. The build goes on with the other {len(seen) + len(unseen)} "
+                          "scene(s)", SceneSkipped, stacklevel=3)  # fmt: skip
+
+    def _refusal(self, seen: tuple[int, ...], unseen: tuple[int, ...]) -> str:
+        """The one-line refusal of a build left without seen or unseen scenes: every scene left out and why, and
+        what to do."""
+        if not seen and not unseen:
+            what = "no scene"
+        else:
+            what = f"no {'unseen' if seen else 'seen'} scene (a dataset needs a seen and an unseen one)"
+        listed = "; ".join(f"{name!r} ({e.group}): {e.reason}" for name, e in self.skipped.items())
+        if self.imported:
+            todo = ("check how those scenes were imported (the scale, --scale; the storey, --floor; `skena-bench "
+                    "sketch show` on one), or add scenes with more floor")  # fmt: skip
+        else:
+            todo = "loosen the config's episode constraints or give other scene seeds"
+        return f"{self.where}: {what} can yield an episode, so there is nothing to build. Left out: {listed}. To " \
+               f"build, {todo}"  # fmt: skip
+
+
+def _usable_scenes(cfg: DatasetConfig, source: SceneSource, scene_dir: str | Path | None) -> _Plan:
+    """Check every scene of ``cfg`` for room enough for an episode (``scene_feasibility``), the scenes one by one
+    here (a few fields each, on the grid the draws use); the plan that leaves out those that fail."""
+    task = TaskConfig()
+    imported = scene_dir is not None
+    plan = _Plan(cfg, {}, {}, f"--scene-dir {scene_dir}" if imported else "the procedural scenes", imported)
+    numbers = [*cfg.seen_scenes, *cfg.unseen_scenes]
+    failed: list[tuple[int, str]] = []
+    for number in numbers:
+        scene = source.scene(number)
+        plan.names[number] = scene.name
+        grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
+        check = scene_feasibility(grid, cfg.constraints)
+        if check.problem is not None:
+            failed.append((number, check.problem))
+    if failed:
+        plan.skip(failed)
+    return plan
 
 
 def _check_out(out: Path, overwrite: bool) -> tuple[Path, list[str] | None]:
@@ -337,50 +443,71 @@ def _sigint_held() -> Iterator[None]:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
+@dataclasses.dataclass
+class _Drawn:
+    """One episode list as drawn: the scenes it was drawn from, its records, the files written for it, its counts."""
+
+    scenes: tuple[int, ...]
+    records: list[dict[str, Any]]
+    files: dict[str, str]
+    counts: Counter
+
+
 def _build(
     tmp: Path,
-    cfg: DatasetConfig,
+    plan: _Plan,
     materialise_train: int,
     workers: int,
     progress: bool,
     ray: ModuleType | None,
     source: SceneSource,
 ) -> None:
-    """Write the whole dataset, its manifest last, into the empty folder ``tmp``."""
+    """Write the whole dataset, its manifest last, into the empty folder ``tmp``.
+
+    A scene whose draws find no episode (``NoEpisodeFound``) is left out (``_Plan.skip``: a note, or the build
+    refused) and its copy removed; the episode lists drawn from it are drawn again without it, while those whose
+    scenes did not change (the other group's) are kept as they were drawn.
+    """
     (tmp / "episodes").mkdir()
+    cfg = plan.config
+    numbers = (*cfg.seen_scenes, *cfg.unseen_scenes)
+    stored_scenes, files = source.store_into(tmp, numbers)  # what travels with the dataset; the workers read those
+    groups = ["val_seen", "val_unseen", *(["train"] if materialise_train else [])]
+    drawn: dict[str, _Drawn] = {}
+    while True:  # each pass that fails leaves out one more scene, so this ends: in a dataset or NoUsableScene
+        cfg = plan.config
+        try:
+            for group in groups:
+                if group not in drawn or drawn[group].scenes != cfg.scene_seeds(group):
+                    drawn[group] = (_draw_train(cfg, materialise_train, stored_scenes, workers, progress, ray)
+                                    if group == "train" else
+                                    _draw_val(tmp, cfg, group, stored_scenes, workers, progress, ray))  # fmt: skip
+            break
+        except NoEpisodeFound as exc:
+            number = next(n for n, name in plan.names.items() if name == exc.scene)
+            plan.skip([(number, exc.reason)], f" while drawing the {group} episodes (the episode lists it was in "
+                      "are drawn again without it)")  # fmt: skip
+            rel = stored_scenes.stored_file(number)
+            if rel is not None:  # the dataset keeps no copy of a scene it left out
+                files.pop(rel, None)
+                (tmp / rel).unlink(missing_ok=True)
+    cfg = plan.config
     counts: Counter = Counter()
-    stored_scenes, files = source.store_into(tmp)  # what travels with the dataset; the workers read those copies
     episode_files: dict[str, str] = {}
     splits: dict[str, SplitEntry] = {}
-    for group in ("val_seen", "val_unseen"):
-        tasks = [(cfg, group, i, stored_scenes) for i in range(cfg.val_episodes)]
-        records = []
-        for style in SketchStyle:
-            (tmp / "sketches" / f"{group}_{style.value}").mkdir(parents=True)
-        for index, ep, sketches, c in _ordered(tasks, _val_worker, workers, group, progress, ray):
-            counts.update(c)
-            ep["info"]["sketches"] = {}
-            for style, payload in sketches.items():
-                rel = f"sketches/{group}_{style}/{index:05d}.png"
-                (tmp / rel).write_bytes(payload.pop("png"))
-                files[rel] = sha256_file(tmp / rel)
-                ep["info"]["sketches"][style] = {"sketch_file": rel, **payload}
-            records.append(ep)
+    for group in groups:
+        counts.update(drawn[group].counts)
+        files.update(drawn[group].files)
         rel = f"episodes/{group}.json"
-        (tmp / rel).write_text(json.dumps(records, indent=1, sort_keys=True) + "\n")
+        (tmp / rel).write_text(json.dumps(drawn[group].records, indent=1, sort_keys=True) + "\n")
         files[rel] = sha256_file(tmp / rel)
         episode_files[group] = rel
+        if group == "train":
+            continue
         for style in SketchStyle:
             splits[f"{group}_{style.value}"] = SplitEntry(
-                episodes=len(records), style=style.value, scenes=len(cfg.scene_seeds(group))
+                episodes=len(drawn[group].records), style=style.value, scenes=len(cfg.scene_seeds(group))
             )
-    if materialise_train:
-        tasks = [(cfg, "train", i, stored_scenes) for i in range(materialise_train)]
-        eps = list(_ordered(tasks, _train_worker, workers, "train", progress, ray))
-        rel = "episodes/train.json"
-        (tmp / rel).write_text(json.dumps(eps, indent=1, sort_keys=True) + "\n")
-        files[rel] = sha256_file(tmp / rel)
-        episode_files["train"] = rel
     train = SplitEntry(
         episodes=materialise_train or cfg.train_episodes,
         style="mixed",
@@ -405,5 +532,45 @@ def _build(
         quality=dict(sorted(counts.items())),
         files=files,
         dataset_hash=dataset_hash(files, scenes),
+        skipped=dict(sorted(plan.skipped.items())) or None,
     )
     (tmp / MANIFEST).write_bytes(manifest.to_bytes())
+
+
+def _draw_val(
+    tmp: Path,
+    cfg: DatasetConfig,
+    group: str,
+    scenes: SceneSource,
+    workers: int,
+    progress: bool,
+    ray: ModuleType | None,
+) -> _Drawn:
+    """The val episode list ``group`` and its sketches (written into ``tmp``, over those of an earlier draw of it)."""
+    for style in SketchStyle:
+        folder = tmp / "sketches" / f"{group}_{style.value}"
+        shutil.rmtree(folder, ignore_errors=True)  # drawn before from a scene since left out
+        folder.mkdir(parents=True)
+    tasks = [(cfg, group, i, scenes) for i in range(cfg.val_episodes)]
+    records = []
+    files: dict[str, str] = {}
+    counts: Counter = Counter()
+    for index, ep, sketches, c in _results(tasks, _val_worker, workers, group, progress, ray):
+        counts.update(c)
+        ep["info"]["sketches"] = {}
+        for style, payload in sketches.items():
+            rel = f"sketches/{group}_{style}/{index:05d}.png"
+            (tmp / rel).write_bytes(payload.pop("png"))
+            files[rel] = sha256_file(tmp / rel)
+            ep["info"]["sketches"][style] = {"sketch_file": rel, **payload}
+        records.append(ep)
+    return _Drawn(cfg.scene_seeds(group), records, files, counts)
+
+
+def _draw_train(
+    cfg: DatasetConfig, count: int, scenes: SceneSource, workers: int, progress: bool, ray: ModuleType | None
+) -> _Drawn:
+    """The first ``count`` train episodes, materialised."""
+    tasks = [(cfg, "train", i, scenes) for i in range(count)]
+    return _Drawn(cfg.scene_seeds("train"), list(_results(tasks, _train_worker, workers, "train", progress, ray)), {},
+                  Counter())  # fmt: skip

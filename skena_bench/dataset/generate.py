@@ -22,6 +22,7 @@ from skena_bench.dataset.sampling import (
     SEEN_SCENE_SEEDS,
     UNSEEN_SCENE_SEEDS,
     EpisodeConstraints,
+    NoEpisodeFound,
     rule_problem,
     sample_episode,
 )
@@ -152,11 +153,11 @@ def episode_draws(
     """Expert-solvable draws of episode ``index`` of ``group``, one per attempt, in a fixed order.
 
     The first draw is the episode unless the caller rejects it (the builder does when its sketch
-    fails the quality checks) and asks for the next. Raises RuntimeError after ``config.max_redraws``
-    attempts. ``counts`` tallies the draws the expert could not solve; ``scene_of`` turns a scene
-    seed into its scene (a dataset passes its own, checksum-checked scenes). ``world_of`` (a collision
-    world of a scene) and ``cache`` (geodesic fields) let a caller that draws many episodes reuse them;
-    the draws are the same either way.
+    fails the quality checks) and asks for the next. Raises ``NoEpisodeFound`` (a RuntimeError)
+    after ``config.max_redraws`` attempts, or when the sampler finds none. ``counts`` tallies the draws
+    the expert could not solve; ``scene_of`` turns a scene seed into its scene (a dataset passes its
+    own, checksum-checked scenes). ``world_of`` (a collision world of a scene) and ``cache`` (geodesic
+    fields) let a caller that draws many episodes reuse them; the draws are the same either way.
     """
     scene = scene_of(config.scene_seed(group, index))
     task = TaskConfig()
@@ -170,7 +171,11 @@ def episode_draws(
             counts["dropped_not_expert_solvable"] += 1
             continue
         yield episode
-    raise RuntimeError(f"{group} episode {index}: {config.max_redraws} draws all failed; the scene is unusable")
+    raise NoEpisodeFound(
+        scene.name,
+        f"all {config.max_redraws} draws of {group} episode {index} failed (the shortest-path expert could not "
+        "solve them, or their sketches failed the quality checks)",
+    )
 
 
 def generate_episode(

@@ -69,6 +69,18 @@ class SceneEntry:
 
 
 @dataclass(frozen=True)
+class SkippedScene:
+    """A scene the build was given and left out: it cannot yield an episode under the build's constraints."""
+
+    seed: int
+    """Its number in the build, as ``SceneEntry.seed`` (the build's config no longer lists it)."""
+    group: Literal["seen", "unseen"]
+    """The group it was given for."""
+    reason: str
+    """Why it yields no episode: what the scene has against what an episode needs."""
+
+
+@dataclass(frozen=True)
 class Manifest:
     """Everything a dataset directory declares about itself (``manifest.json``)."""
 
@@ -96,6 +108,9 @@ class Manifest:
     """sha256 of every data file, by relative path."""
     dataset_hash: str
     """``dataset_hash(files, scenes)``: identifies the dataset's content."""
+    skipped: dict[str, SkippedScene] | None = None
+    """The scenes the build left out, by ``Scene.name``, and why; None (and absent from the file) when it kept every
+    scene it was given, as every manifest written before this field did."""
 
     @classmethod
     def from_bytes(cls, raw: bytes, source: str | Path = MANIFEST) -> Manifest:

@@ -6,6 +6,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import ndimage
 
 from skena_bench.core import Episode
 from skena_bench.nav.geodesic import GeodesicCache, GeodesicField, shortest_path
@@ -32,6 +33,137 @@ class EpisodeConstraints:
     """Geodesic / Euclidean distance must be at least this (no straight-line episodes)."""
     min_clearance: float = 0.05
     """Start and goal keep this much space beyond the agent radius, metres."""
+
+
+class NoEpisodeFound(RuntimeError):
+    """A scene's draws found no episode keeping the constraints: the scene cannot be used for them.
+
+    A ``RuntimeError`` as before, so callers that caught that keep working; ``scene`` names the scene and
+    ``reason`` says why (without the scene's name), for a build that skips the scene with a note.
+    """
+
+    def __init__(self, scene: str, reason: str):
+        super().__init__(f"scene {scene!r}: {reason}")
+        self.scene = scene
+        self.reason = reason
+
+    def __reduce__(self):  # raised in a build's worker processes: it must cross back to the build intact
+        return type(self), (self.scene, self.reason)
+
+
+@dataclass(frozen=True)
+class Feasibility:
+    """What a scene's navigable floor offers an episode, and whether that can keep the constraints.
+
+    A cheap check made before a build draws any episode (``scene_feasibility``): a scene it rejects cannot yield
+    an episode, whatever the draws. One it passes may still fail on the rules it does not check (the geodesic /
+    Euclidean ratio, the rooms the shortest path actually crosses); the sampler then raises ``NoEpisodeFound``.
+    """
+
+    reach: float
+    """Longest geodesic distance found between two start/goal cells of one navigable region, metres: a lower
+    bound of the longest there is (farthest-point sweeps), 0 when there is no such cell."""
+    region_area: float
+    """Navigable area of the region ``reach`` was found in, m^2."""
+    navigable_area: float
+    """Navigable area of the whole scene for this agent, m^2."""
+    rooms: int
+    """Rooms that region's navigable floor touches (the most a shortest path in it can cross)."""
+    problem: str | None
+    """Why no episode can be drawn (what the scene has against what the constraints need), or None."""
+
+    @property
+    def ok(self) -> bool:
+        """Whether the scene passed: it may hold an episode."""
+        return self.problem is None
+
+
+def scene_feasibility(grid: NavGrid, constraints: EpisodeConstraints | None = None, max_sweeps: int = 4) -> Feasibility:
+    """Whether ``grid`` can hold an episode under ``constraints``: some connected navigable region must have start /
+    goal cells (as ``sample_episode`` picks them: clearance beyond the agent radius) a geodesic distance of at least
+    ``min_geodesic`` apart, and its floor must touch ``min_rooms`` rooms.
+
+    The distance is a farthest-point sweep (from one cell, the farthest cell; from that one, the farthest again; up to
+    ``max_sweeps`` fields while the distance grows) with the sampler's own fast-marching fields, so it is a distance
+    the sampler finds too, and at most the longest there is. The regions are tried from the largest; one too small
+    to reach ``min_geodesic`` (its cells laid end to end are shorter) is not marched. The numbers reported are the
+    first region's that passes, or else the one that comes closest (enough rooms first, then the longest reach).
+    A few fields per scene, where the sampler marches one per goal, up to 50, before it gives up.
+    """
+    c = constraints or EpisodeConstraints()
+    area = grid.cell * grid.cell
+    navigable_area = float(grid.navigable.sum()) * area
+    roomy = grid.navigable & (grid.clearance >= grid.radius + c.min_clearance)
+    labels, count = ndimage.label(grid.navigable)  # 4-connected: the neighbours fast marching steps between
+    sizes = np.bincount(labels.ravel(), minlength=count + 1)
+    has_roomy = np.bincount(labels[roomy], minlength=count + 1) > 0
+    boxes = ndimage.find_objects(labels)
+    regions = [int(k) for k in np.argsort(-sizes, kind="stable") if k > 0 and has_roomy[k]]
+    if not regions:
+        return Feasibility(0.0, 0.0, navigable_area, 0, f"it has no floor with the clearance a start or goal needs "
+                           f"(the {grid.radius:g} m agent radius plus {c.min_clearance:g} m; {navigable_area:.1f} "
+                           "m^2 navigable in all)")  # fmt: skip
+    best: tuple[bool, float, int, int] | None = None  # (enough rooms, reach, region, rooms) of the closest region
+    for k in regions:
+        if best is not None and sizes[k] * grid.cell * math.sqrt(2) < c.min_geodesic:
+            break  # this region, and every smaller one, is too small to pass
+        window = boxes[k - 1]
+        region = labels[window] == k
+        rooms = len(np.setdiff1d(np.unique(grid.room_ids[window][region]), [-1]))
+        reach = _region_reach(grid, window, region, roomy[window] & region, max_sweeps)
+        tried = (rooms >= c.min_rooms, reach, k, rooms)
+        if best is None or tried[:2] > best[:2]:
+            best = tried
+        if rooms >= c.min_rooms and reach >= c.min_geodesic:
+            break
+    _, reach, k, rooms = best  # type: ignore[misc]
+    region_area = float(sizes[k]) * area
+    has = (f"its longest geodesic reach is {reach:.2f} m, in a navigable region of {region_area:.1f} m^2 "
+           f"({navigable_area:.1f} m^2 navigable in all) touching {rooms} room(s)")  # fmt: skip
+    problem = None
+    if reach < c.min_geodesic:
+        problem = f"{has}; an episode needs a geodesic distance of at least {c.min_geodesic:g} m"
+    elif rooms < c.min_rooms:
+        problem = f"{has}; an episode's path crosses at least {c.min_rooms} rooms"
+    return Feasibility(reach=reach, region_area=region_area, navigable_area=navigable_area, rooms=rooms,
+                       problem=problem)  # fmt: skip
+
+
+def _region_reach(
+    grid: NavGrid, window: tuple[slice, slice], region: np.ndarray, ends: np.ndarray, max_sweeps: int
+) -> float:
+    """Farthest-point sweeps between the start / goal cells ``ends`` of one connected ``region`` of ``grid`` (both
+    masks of the cells of ``window``, the region's bounding box): the longest geodesic distance found, metres.
+
+    The fields are marched on the bounding box (a cell wider each side) with only the region navigable, as the
+    sampler's fields on the whole grid give the same distances inside one region.
+    """
+    rows, cols = window
+    r0, c0 = max(rows.start - 1, 0), max(cols.start - 1, 0)
+    box = (slice(r0, rows.stop + 1), slice(c0, cols.stop + 1))
+    navigable = np.zeros(grid.navigable[box].shape, dtype=bool)
+    navigable[rows.start - r0 : rows.stop - r0, cols.start - c0 : cols.stop - c0] = region
+    sub = NavGrid(
+        x0=grid.x0 + c0 * grid.cell,
+        y0=grid.y0 + r0 * grid.cell,
+        cell=grid.cell,
+        radius=grid.radius,
+        occupied=grid.occupied[box],
+        navigable=navigable,
+        clearance=grid.clearance[box],
+        room_ids=grid.room_ids[box],
+    )
+    cells = np.argwhere(ends) + (rows.start - r0, cols.start - c0)
+    at = cells[0]  # the first in row order: on the region's edge, a good start for the first sweep
+    reach = 0.0
+    for _ in range(max_sweeps):
+        goal = tuple(float(v) for v in sub.to_world(*at))
+        field = GeodesicField(sub, goal).field[cells[:, 0], cells[:, 1]]  # type: ignore[arg-type]
+        far = int(np.argmax(np.where(np.isfinite(field), field, -1.0)))
+        if field[far] <= reach:
+            break
+        reach, at = float(field[far]), cells[far]
+    return reach
 
 
 def rooms_along(grid: NavGrid, path: np.ndarray) -> tuple[int, ...]:
@@ -87,9 +219,11 @@ def sample_episode(
                 rooms=rooms,
                 scene_seed=scene.source.get("seed"),
             )
-    raise RuntimeError(
-        f"no episode satisfying {c} found in scene {scene.name!r} after {max_goals} goals; "
-        "the scene may be too small for these constraints"
+    raise NoEpisodeFound(
+        scene.name,
+        f"no start keeps the episode rules with any of {max_goals} goals drawn (a shortest path of "
+        f"{c.min_geodesic:g}-{c.max_geodesic:g} m, at least {c.min_ratio:g} times the straight line, crossing at "
+        f"least {c.min_rooms} rooms): the scene is too small, too straight or in too few rooms for them",
     )
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import functools
 import os
 import shutil
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import ClassVar, Protocol
@@ -45,9 +46,10 @@ class SceneSource(Protocol):
     def stored_file(self, number: int) -> str | None:
         """The dataset's own copy of scene ``number`` (relative path), or None when it is regenerated."""
 
-    def store_into(self, folder: Path) -> tuple[SceneSource, dict[str, str]]:
-        """Copy what the dataset keeps of the scenes into the dataset ``folder``: (a source reading those copies,
-        for the build's workers; {relative path: sha256} of the copies)."""
+    def store_into(self, folder: Path, numbers: Iterable[int]) -> tuple[SceneSource, dict[str, str]]:
+        """Copy what the dataset keeps of scenes ``numbers`` (those the build uses) into the dataset ``folder``: (a
+        source reading those copies, for the build's workers, each scene under its number here; {relative path:
+        sha256} of the copies)."""
 
     def restore(self, root: Path, scene_id: str, entry: SceneEntry) -> Scene:
         """The scene of a built dataset at ``root``, checked against ``entry.content_hash`` (``DatasetError``)."""
@@ -71,7 +73,7 @@ class ProceduralScenes:
     def stored_file(self, number: int) -> str | None:
         return None
 
-    def store_into(self, folder: Path) -> tuple[SceneSource, dict[str, str]]:
+    def store_into(self, folder: Path, numbers: Iterable[int]) -> tuple[SceneSource, dict[str, str]]:
         return self, {}
 
     def restore(self, root: Path, scene_id: str, entry: SceneEntry) -> Scene:
@@ -93,30 +95,38 @@ class ImportedScenes:
 
     folder: str = ""
     """The folder of scene files (unused when restoring, which reads the dataset's copies)."""
+    names: tuple[str, ...] | None = None
+    """The scene files by number, as names in ``folder``; None: the folder's scene files sorted by name. A build's
+    copy (``store_into``) names the files of the folder it was made from, so every scene keeps its number there
+    when scenes the build skipped are not copied."""
     kind: ClassVar[str] = "imported"
     dataset_name: ClassVar[str] = IMPORTED_DATASET_NAME
     boxes_only: ClassVar[bool] = False
 
     def files(self) -> list[Path]:
-        """The folder's scene files in build order (sorted by name)."""
+        """The scene files in build order (sorted by name), scene number k the k-th."""
+        if self.names is not None:
+            return [Path(self.folder) / name for name in self.names]
         return imported_scene_files(self.folder)
 
     def count(self) -> int | None:
         return len(self.files())
 
     def scene(self, number: int) -> Scene:
-        return _imported_scene(self.folder, number)
+        return _imported_scene(str(self.files()[number]))
 
     def stored_file(self, number: int) -> str | None:
         return f"{SCENES}/{self.files()[number].name}"
 
-    def store_into(self, folder: Path) -> tuple[SceneSource, dict[str, str]]:
+    def store_into(self, folder: Path, numbers: Iterable[int]) -> tuple[SceneSource, dict[str, str]]:
         (folder / SCENES).mkdir()
+        paths = self.files()
         files = {}
-        for path in self.files():
+        for number in sorted(set(numbers)):
+            path = paths[number]
             shutil.copyfile(path, folder / SCENES / path.name)
             files[f"{SCENES}/{path.name}"] = sha256_file(folder / SCENES / path.name)
-        return ImportedScenes(str(folder / SCENES)), files
+        return ImportedScenes(str(folder / SCENES), tuple(p.name for p in paths)), files
 
     def restore(self, root: Path, scene_id: str, entry: SceneEntry) -> Scene:
         path = root / str(entry.file)
@@ -151,8 +161,8 @@ def imported_scene_files(scene_dir: str | Path) -> list[Path]:
 
 
 @functools.lru_cache(maxsize=8)
-def _imported_scene(scene_dir: str, number: int) -> Scene:
-    return Scene.load(imported_scene_files(scene_dir)[number])
+def _imported_scene(path: str) -> Scene:
+    return Scene.load(path)
 
 
 def scene_cache_dir() -> Path:
