@@ -13,6 +13,10 @@ project knows of, imported back with ``scenes import``'s code, and compared with
 Per model: the navigable IoU against the box scene (target >= 0.98), and the navigable area the env's grid gives
 over the free floor shrunk by the agent's radius, both as the import report gives them (target: within 10 %). The
 table (min IoU and the ratio's range per way) goes to stdout, the rows to ``--out``.
+
+``--dataset-episodes N`` then imports one model per seed, each made another way (all but ``slab``, in turn), with
+``skena-bench scenes import``, builds a dataset on them with ``dataset build --scene-dir`` (N val episodes a split)
+and plays the oracle on every val split (target: it solves at least 95 %).
 """
 
 from __future__ import annotations
@@ -55,10 +59,42 @@ def export(scene, way: str, folder: Path) -> tuple[Path, ImportOptions]:
     return folder / f"{way}.obj", ImportOptions(up="z")
 
 
+def oracle_on_imports(seeds: list[int], episodes: int) -> dict:
+    """Import a model per seed (ways in turn), build a dataset on them, play the oracle on each val split: its SR."""
+    from skena_bench.cli import main as cli
+    from skena_bench.dataset.splits import VAL_SPLITS
+
+    ways = [w for w in WAYS if w != "slab"]
+    out: dict = {"models": {}, "sr": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        models = Path(tmp) / "models"
+        models.mkdir()
+        for i, seed in enumerate(seeds):
+            folder = models / f"{seed}"
+            folder.mkdir()
+            path, options = export(generate_apartment(seed), ways[i % len(ways)], folder)
+            named = models / f"flat{seed:02d}{path.suffix}"
+            path.rename(named)
+            out["models"][named.name] = ways[i % len(ways)]
+            flags = ["--up", options.up] + (["--scale", str(options.scale)] if options.scale != 1.0 else [])
+            assert cli(["scenes", "import", str(named), "--out", str(Path(tmp) / "scenes"), *flags]) == 0
+        data = Path(tmp) / "data"
+        assert cli(["dataset", "build", "--scene-dir", str(Path(tmp) / "scenes"), "--out", str(data),
+                    "--val-episodes", str(episodes)]) == 0  # fmt: skip
+        for split in VAL_SPLITS:
+            result = Path(tmp) / f"oracle_{split}.json"
+            assert cli(["eval", "--agent", "oracle", "--split", split, "--data", str(data), "--out", str(result),
+                        "--quiet"]) == 0  # fmt: skip
+            out["sr"][split] = json.loads(result.read_text())["aggregates"]["success"]["mean"]
+    print("oracle SR on the imported dataset:", out["sr"], flush=True)
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8)))
     parser.add_argument("--out", default=str(ROOT / "docs" / "mesh_import.json"))
+    parser.add_argument("--dataset-episodes", type=int, default=0, help="build and play the oracle (see above)")
     args = parser.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -87,9 +123,10 @@ def main(argv: list[str] | None = None) -> int:
         ratios = [r["ratio"] for r in mine]
         print(f"{way:<12} {min(r['iou'] for r in mine):>8.4f} {min(ratios):>9.3f} {max(ratios):>9.3f} "
               f"{np.mean([r['seconds'] for r in mine]):>8.2f}")  # fmt: skip
+    oracle = oracle_on_imports(args.seeds, args.dataset_episodes) if args.dataset_episodes else None
     command = "python benchmarks/bench_mesh_import.py " + " ".join(sys.argv[1:] if argv is None else argv)
     Path(args.out).write_text(json.dumps({"command": command.strip(),
-                                          "rows": rows}, indent=1) + "\n")  # fmt: skip
+                                          "rows": rows, "oracle": oracle}, indent=1) + "\n")  # fmt: skip
     return 0
 
 

@@ -84,7 +84,7 @@ def test_a_ceiling_slab_is_no_storey(apartment, tmp_path):
     """The top of a ceiling slab faces up 2.8 m above the floor, but nothing stands on it: one storey, said so."""
     path = export_scene(apartment, tmp_path / "ceiling.glb", up="y", ceiling=True)
     [scene], notes = import_mesh(path)
-    assert any("roof or a ceiling's top" in n for n in notes)
+    assert any("2.79 m is a roof, a ceiling's top or an attic, not a storey" in n for n in notes)
     assert iou(navigability_grid(apartment), navigability_grid(scene)) >= 0.98
     lower = scene_trimesh(apartment, ceiling=True)  # two such storeys stacked are still two
     upper = lower.copy()

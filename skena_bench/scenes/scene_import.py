@@ -48,8 +48,11 @@ FLOOR_BIN = 0.05
 """Height bins of the floor histogram, metres."""
 MIN_STOREY = 1.8
 """Floors nearer than this above a lower floor are part of the lower storey (steps, a sunken room)."""
-MIN_WALL_AREA = 1.0
-"""A level above the lowest floor is a storey only with this much wall (m^2) standing on it (``wall_area_above``)."""
+MIN_WALL_AREA, MIN_WALL_RATIO = 1.0, 0.25
+"""A level above the lowest floor is a storey only with this much wall standing on it (``wall_area_above``): at
+least ``MIN_WALL_AREA`` m^2 and ``MIN_WALL_RATIO`` times its own area. Measured: procedural apartments stacked 6-8
+times their area, the ground floor of PyBullet's samurai monastery 1.7 times, its attic level at 8.99 m 0.18 times;
+a 1,000 m^2 open hall walled round both faces would have about 0.3."""
 WALL_BAND = (0.3, 1.5)
 """Heights above a level (metres) where ``wall_area_above`` looks for walls."""
 MAX_EXTENT = 300.0
@@ -156,10 +159,12 @@ def find_floors(tri: Triangles, min_area: float) -> list[float]:
             tri.notes.append(f"the level at {height:.2f} m lies under a slab less than the agent's height above it "
                              "(a ceiling's top under the next floor): not a storey")  # fmt: skip
             continue
-        if floors and wall_area_above(tri, height) < MIN_WALL_AREA:
-            tri.notes.append(f"the level at {height:.2f} m is a roof or a ceiling's top, not a storey: nothing "
-                             f"stands on it (under {MIN_WALL_AREA:.0f} m^2 of walls up to {WALL_BAND[1]:.1f} m "
-                             "above it)")  # fmt: skip
+        walls, need = wall_area_above(tri, height), max(MIN_WALL_AREA, MIN_WALL_RATIO * level_area[k])
+        if floors and walls < need:
+            tri.notes.append(f"the level at {height:.2f} m is a roof, a ceiling's top or an attic, not a storey: "
+                             f"{walls:.1f} m^2 of walls stand on its {level_area[k]:.1f} m^2 between "
+                             f"{WALL_BAND[0]} and {WALL_BAND[1]} m above it, and a storey has at least "
+                             f"{need:.1f}")  # fmt: skip
             continue
         floors.append(height)
     return floors
