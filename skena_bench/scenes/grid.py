@@ -177,15 +177,28 @@ MESH_SUPERSAMPLE = 8
 """Meshes are painted on a grid this many times finer, then a cell is occupied where any of its fine pixels is."""
 
 
+ROOM_SHELL_AREA = 4.0
+"""A closed body of negative volume is a room seen from inside when its footprint is at least this (m^2) and it is
+taller than the agent; a smaller one is an object whose faces were wound inward (it stays a solid)."""
+
+
+def _room_shell(body, z_high: float) -> bool:
+    """Whether a watertight body is a room's shell seen from inside: negative volume (faces wound inward), a
+    footprint of ``ROOM_SHELL_AREA`` or more, and a top above the agent's height."""
+    (x0, y0, _), (x1, y1, top) = body.bounds
+    return body.volume < 0 and (x1 - x0) * (y1 - y0) >= ROOM_SHELL_AREA and top >= z_high
+
+
 def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: float, y0: float, cell: float) -> None:
     """Paint the cells a mesh occupies in the slab ``z_low..z_high``: what its surfaces and its solids cover.
 
-    A *solid* (a watertight connected component of positive volume: a wall or a piece of furniture modelled as a
-    closed body) occupies its cross-sections, filled, at a few heights of the slab (one body at a time: touching
-    bodies traced as one outline are no simple polygon). A *surface* (the rest: a scan's walls, a table top, and a
-    closed shell of negative volume, whose faces point inward: a room modelled with its walls, floor and ceiling,
-    seen from inside) occupies where its triangles that cross the slab project, outlines included (a vertical face
-    projects to a line), each triangle painted on its own (their union).
+    A *solid* (a watertight connected component: a wall or a piece of furniture modelled as a closed body, whatever
+    way its faces are wound) occupies its cross-sections, filled, at a few heights of the slab (one body at a time:
+    touching bodies traced as one outline are no simple polygon). A *surface* (the rest: a scan's walls, a table
+    top, and a closed shell of negative volume, whose faces point inward, as large as a room and taller than the
+    agent: a room modelled with its walls, floor and ceiling, seen from inside, ``_room_shell``) occupies where
+    its triangles that cross the slab project, outlines included (a vertical face projects to a line), each
+    triangle painted on its own (their union).
 
     A cross-section that is an axis-aligned rectangle (a box's) occupies exactly the cells a box does; other
     shapes are painted on a grid ``MESH_SUPERSAMPLE`` times finer (OpenCV fills every fine pixel a polygon
@@ -204,7 +217,7 @@ def _rasterise_mesh(canvas: np.ndarray, mesh, z_low: float, z_high: float, x0: f
         lo, hi = body.bounds[:, 2]
         if hi <= z_low or lo >= z_high:
             continue
-        if not body.is_watertight or body.volume < 0:  # open, or a closed shell seen from inside (a room)
+        if not body.is_watertight or _room_shell(body, z_high):  # open, or a closed shell seen from inside
             surface_faces.append(faces)
             continue
         for height in np.linspace(max(z_low, lo), min(z_high, hi), 5)[1:-1]:
