@@ -97,9 +97,10 @@ def model_card(results: dict, weights: Path, machine: str, probe: str) -> str:
         "",
         f"![training curve]({AGENT}_curve.png)",
         "",
-        "## Evaluation (`bash leaderboard/run_flodiff.sh`: all 400 episodes of each val split; the sketch-shuffle "
-        "controls on the number of episodes the last column gives; ms/step is agent and env together in one of 2 "
-        "workers, an episode's wall time over the batch it was played in)",
+        "## Evaluation (`bash leaderboard/rerun_flodiff_v2.sh`: all 400 episodes of each val split; the "
+        "sketch-shuffle controls on the number of episodes the last column gives; ms/step is agent and env together "
+        "in one of 2 workers, an episode's wall time over the batch it was played in; each run's time, and what else "
+        "ran on the machine beside it, in `leaderboard/rerun_flodiff_v2.log`: the controls shared it)",
         "",
         "| split | SR % | SPL % | SoftSPL % | DTG m | steps | ms/step | episodes |",
         "|---|---|---|---|---|---|---|---|",
