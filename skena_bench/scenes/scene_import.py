@@ -142,10 +142,11 @@ def face_normals_and_areas(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.
 def find_floors(tri: Triangles, min_area: float) -> list[float]:
     """Heights of the floors: levels of upward-facing area, the lowest of each storey (see the module notes)."""
     normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
+    corners_z = tri.vertices[tri.faces][:, :, 2]
     up = normals[:, 2] > UPWARD
     if not up.any():
         return []
-    z = tri.vertices[tri.faces[up]][:, :, 2].mean(axis=1)
+    z = corners_z[up].mean(axis=1)
     lo = z.min()
     bins = np.floor((z - lo) / FLOOR_BIN).astype(int)
     level_area = np.bincount(bins, weights=areas[up])
@@ -153,14 +154,18 @@ def find_floors(tri: Triangles, min_area: float) -> list[float]:
     threshold = max(min_area, 0.25 * level_area.max())
     for k in np.nonzero(level_area >= threshold)[0]:
         height = float(np.average(z[bins == k], weights=areas[up][bins == k]))
-        if floors and height - floors[-1] < MIN_STOREY:
+        if not floors:  # the lowest level is a storey whatever stands on it
+            floors.append(height)
             continue
-        if floors and horizontal_area_above(tri, height) >= 0.5 * level_area[k]:
+        if height - floors[-1] < MIN_STOREY:
+            continue
+        if horizontal_area_above(normals, areas, corners_z, height) >= 0.5 * level_area[k]:
             tri.notes.append(f"the level at {height:.2f} m lies under a slab less than the agent's height above it "
                              "(a ceiling's top under the next floor): not a storey")  # fmt: skip
             continue
-        walls, need = wall_area_above(tri, height), max(MIN_WALL_AREA, MIN_WALL_RATIO * level_area[k])
-        if floors and walls < need:
+        walls = wall_area_above(normals, areas, corners_z, height)
+        need = max(MIN_WALL_AREA, MIN_WALL_RATIO * level_area[k])
+        if walls < need:
             tri.notes.append(f"the level at {height:.2f} m is a roof, a ceiling's top or an attic, not a storey: "
                              f"{walls:.1f} m^2 of walls stand on its {level_area[k]:.1f} m^2 between "
                              f"{WALL_BAND[0]} and {WALL_BAND[1]} m above it, and a storey has at least "
@@ -170,22 +175,21 @@ def find_floors(tri: Triangles, min_area: float) -> list[float]:
     return floors
 
 
-def horizontal_area_above(tri: Triangles, height: float) -> float:
+def horizontal_area_above(normals: np.ndarray, areas: np.ndarray, corners_z: np.ndarray, height: float) -> float:
     """Area (m^2) of the horizontal triangles above ``height`` by more than a floor bin and less than the agent's
-    height: a slab that leaves no room to stand on the level."""
-    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
-    z = tri.vertices[tri.faces][:, :, 2].mean(axis=1)
+    height: a slab that leaves no room to stand on the level. The triangles as ``face_normals_and_areas`` gives
+    them, with their corners' heights ``corners_z`` (M, 3)."""
+    z = corners_z.mean(axis=1)
     flat = (np.abs(normals[:, 2]) > UPWARD) & (z > height + 2 * FLOOR_BIN) & (z < height + _TASK.agent_height)
     return float(areas[flat].sum())
 
 
-def wall_area_above(tri: Triangles, height: float) -> float:
+def wall_area_above(normals: np.ndarray, areas: np.ndarray, corners_z: np.ndarray, height: float) -> float:
     """Area (m^2) of the near-vertical triangles that reach into the band ``WALL_BAND`` above ``height``: the walls
-    and furniture standing on a level, which a roof or a ceiling slab's top has none of."""
-    normals, areas = face_normals_and_areas(tri.vertices, tri.faces)
-    z = tri.vertices[tri.faces][:, :, 2]
-    standing = (np.abs(normals[:, 2]) < 0.3) & (z.max(axis=1) > height + WALL_BAND[0])
-    standing &= z.min(axis=1) < height + WALL_BAND[1]
+    and furniture standing on a level, which a roof or a ceiling slab's top has none of. The triangles as in
+    ``horizontal_area_above``."""
+    standing = (np.abs(normals[:, 2]) < 0.3) & (corners_z.max(axis=1) > height + WALL_BAND[0])
+    standing &= corners_z.min(axis=1) < height + WALL_BAND[1]
     return float(areas[standing].sum())
 
 
