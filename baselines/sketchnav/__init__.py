@@ -1,0 +1,1 @@
+"""sketchnav: the training-free sketch navigator (``agent.SketchNavAgent``)."""
