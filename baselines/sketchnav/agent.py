@@ -62,6 +62,8 @@ class SketchNavConfig:
     """A goal estimate that moves this far triggers a re-plan, metres."""
     heading_tolerance_degrees: float = 16.0
     """Move forward when the planned heading is this close to the agent's, else turn toward it."""
+    tight_inflation: float = 0.1
+    """The planner's margin when the agent is cut off from the goal with the full one, metres."""
     bump_distance: float = 0.3
     """A refused forward move marks an obstacle this far ahead, metres."""
     belief: BeliefConfig = field(default_factory=BeliefConfig)
@@ -86,6 +88,10 @@ class _Episode:
         self.step = 0
         self.look = start.task.turns_per_revolution  # the look around at the start
         self.looks_at_arrival = 0
+        self.queue: list[int] = []
+        """Actions of a recovery manoeuvre still to play."""
+        self.bump_streak = 0
+        """Refused forward moves in a row."""
         self.last_action: int | None = None
         self.last_pose: np.ndarray | None = None
         self.plan: Plan | None = None
@@ -146,14 +152,19 @@ class SketchNavAgent:
             raise ValueError(f"pose={pose.tolist()}: the odometry must be finite (x, y, yaw)")
         bumped = False
         if ep.last_action == FORWARD and ep.last_pose is not None:
-            if math.hypot(*(pose[:2] - ep.last_pose[:2])) < 0.3 * self.task_step(ep):
+            if math.hypot(*(pose[:2] - ep.last_pose[:2])) < 0.3 * ep.task.forward_step:
                 self._mark_bump(ep, ep.last_pose)
                 bumped = True
+                ep.bump_streak += 1
+            else:
+                ep.bump_streak = 0
         ep.last_pose = pose
         ep.map.update(obs["depth"], pose)
         x, y, yaw = pose
         if ep.step >= ep.task.max_steps - 1:
             return STOP  # the last step: a STOP can still succeed, a truncation cannot
+        if ep.queue:
+            return ep.queue.pop(0)
         if ep.look > 0:
             ep.look -= 1
             if ep.look == 0:
@@ -177,12 +188,15 @@ class SketchNavAgent:
             return LEFT if ep.rng.random() < 0.5 else FORWARD  # cut off from the goal: look for a way
         err = _wrap(heading - yaw)
         if abs(err) <= math.radians(cfg.heading_tolerance_degrees):
+            if ep.bump_streak >= 2:
+                # The plan keeps driving into what refuses the move (a door frame caught by the body's side, clutter
+                # below the map's obstacle band): turn away, step, and let the plan take over again.
+                turn = LEFT if ep.rng.random() < 0.5 else RIGHT
+                ep.queue = [turn] * int(ep.rng.integers(1, 4)) + [FORWARD]
+                ep.bump_streak = 0
+                return ep.queue.pop(0)
             return FORWARD
         return LEFT if err > 0 else RIGHT
-
-    @staticmethod
-    def task_step(ep: _Episode) -> float:
-        return ep.task.forward_step
 
     def _mark_bump(self, ep: _Episode, pose: np.ndarray) -> None:
         """A refused forward move: an obstacle across the way, ``bump_distance`` ahead and as wide as the agent."""
@@ -227,8 +241,17 @@ class SketchNavAgent:
             out[inside] = ink[row[inside].astype(np.int64), col[inside].astype(np.int64)]
             return out
 
-        obstacles = pl.pooled(ep.map.obstacles) | ep.bumps
-        free = pl.pooled(ep.map.explored) & ~obstacles
-        ep.plan = pl.plan(obstacles, free, (float(goal[0]), float(goal[1])), [here, (0.0, 0.0)], sketch_wall)
+        seen = pl.pooled(ep.map.obstacles)
+        free = pl.pooled(ep.map.explored) & ~seen
+        target = (float(goal[0]), float(goal[1]))
+        # Cut off from the goal (a door narrower than the inflation makes it, bumps that sealed a gap): plan again
+        # with a thinner margin, then without the bumps, which are forgotten from then on.
+        for inflation, bumps in ((None, True), (self.config.tight_inflation, True), (self.config.tight_inflation, False)):
+            obstacles = seen | ep.bumps if bumps else seen
+            ep.plan = pl.plan(obstacles, free, target, [here, (0.0, 0.0)], sketch_wall, inflation)
+            if ep.plan is not None and math.isfinite(pl.time_at(ep.plan, *here)):
+                break
+            if not bumps:
+                ep.bumps[:] = False
         ep.plan_step = ep.step
         ep.plan_goal = goal.copy()

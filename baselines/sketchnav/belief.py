@@ -59,6 +59,10 @@ class BeliefConfig:
     """Standard deviations of the jitter after resampling: log k, a, s, delta."""
     max_points: int = 1500
     """Obstacle and free points each sampled from the map per update, at most."""
+    rotation_grid_degrees: float = 5.0
+    """Without a heading, the first update scores a grid of rotations this far apart ..."""
+    scale_grid: int = 9
+    """... times this many scales over the prior's +-2 spreads, and keeps the best as its particles."""
 
 
 def base_matrix(heading: float) -> np.ndarray:
@@ -156,6 +160,8 @@ class TransformBelief:
     def update(self, obstacle_pts: np.ndarray, free_pts: np.ndarray, rounds: int = 1) -> None:
         """Re-score every particle on the map so far, then resample and jitter (``rounds`` times)."""
         cfg = self.config
+        if self.updates == 0 and self.sketch.heading is None:
+            self._grid_start(obstacle_pts, free_pts)
         for _ in range(rounds):
             s = self.score(self.particles, obstacle_pts, free_pts)
             w = np.exp(s - s.max())
@@ -171,6 +177,19 @@ class TransformBelief:
             p[0] = self.best
             self.particles = p
         self.updates += 1
+
+    def _grid_start(self, obstacle_pts: np.ndarray, free_pts: np.ndarray) -> None:
+        """Replace the particles by the best of a grid over rotation and scale (no heading: the likelihood has a
+        mode per plausible rotation, too narrow for random particles to find)."""
+        cfg = self.config
+        rotations = np.radians(np.arange(-180.0, 180.0, cfg.rotation_grid_degrees))
+        scales = self._mean[0] + np.linspace(-2, 2, cfg.scale_grid) * self._sd[0]
+        grid = np.zeros((len(rotations) * len(scales), 4))
+        grid[:, 0] = np.repeat(scales, len(rotations))
+        grid[:, 3] = np.tile(rotations, len(scales))
+        s = self.score(grid, obstacle_pts, free_pts)
+        best = np.argsort(s)[::-1][: len(self.particles)]
+        self.particles = grid[np.resize(best, len(self.particles))].copy()
 
     def matrix(self, p: np.ndarray | None = None) -> np.ndarray:
         """The start-frame-to-pixel matrix of particle ``p`` (default: the best)."""

@@ -57,13 +57,16 @@ class Planner:
         self.pool = max(1, int(round(cfg.cell / map_cell)))
         self.size = map_size // self.pool
         self.half = self.size / 2
-        r = int(math.ceil(cfg.inflation / cfg.cell))
-        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
-        self._disc = ((xx * xx + yy * yy) * cfg.cell**2 <= cfg.inflation**2 + 1e-9).astype(np.uint8)
-        n = max(8, int(round(2 * math.pi * cfg.lookahead / cfg.cell)))
-        angles = np.arange(n) * 2 * math.pi / n
-        ring = np.unique(np.round(np.stack([np.cos(angles), np.sin(angles)], 1) * cfg.lookahead / cfg.cell), axis=0)
-        self._ring = ring.astype(np.int64)
+        self._discs: dict[float, np.ndarray] = {}
+
+    def disc(self, radius: float) -> np.ndarray:
+        """The inflation kernel: planning cells whose centres lie within ``radius`` of the middle cell's."""
+        if radius not in self._discs:
+            c = self.config.cell
+            r = int(math.ceil(radius / c))
+            yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+            self._discs[radius] = ((xx * xx + yy * yy) * c * c <= radius * radius + 1e-9).astype(np.uint8)
+        return self._discs[radius]
 
     # -- grid coordinates --------------------------------------------------------------------------------------
     def to_cell(self, x: float, y: float) -> tuple[int, int]:
@@ -89,12 +92,13 @@ class Planner:
         goal: tuple[float, float],
         points: list[tuple[float, float]],
         sketch_wall: callable,
+        inflation: float | None = None,
     ) -> Plan | None:
         """The travel-time field to ``goal`` (start frame) over the window around ``points`` and the goal.
 
         ``obstacles`` and ``free`` are planning-grid bool masks (observed obstacles and bumps; cells seen free).
         ``sketch_wall(x, y) -> bool array`` says which start-frame points lie under a drawn wall. None when the
-        goal's window holds no passable cell.
+        goal's window holds no passable cell. ``inflation`` overrides the config's.
         """
         cfg = self.config
         rows, cols = zip(*(self.to_cell(*p) for p in [*points, goal]))
@@ -104,7 +108,8 @@ class Planner:
         if r1 - r0 < 3 or c1 - c0 < 3:
             return None
         obs = obstacles[r0:r1, c0:c1]
-        blocked = cv2.dilate(obs.astype(np.uint8), self._disc).astype(bool)
+        blocked = cv2.dilate(obs.astype(np.uint8), self.disc(cfg.inflation if inflation is None else inflation))
+        blocked = blocked.astype(bool)
         speed = np.ones(obs.shape)
         rr, cc = np.mgrid[r0:r1, c0:c1]
         x, y = self.to_point(rr, cc)

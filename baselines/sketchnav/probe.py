@@ -43,8 +43,8 @@ def configured(overrides: list[str]):
     return cfg
 
 
-def play(job: tuple[str, str | None, int, list[str], int]) -> dict:
-    split, style, index, overrides, seed = job
+def play(job: tuple[str, str | None, int, list[str], int, bool]) -> dict:
+    split, style, index, overrides, seed, no_heading = job
     from skena_baselines.sketchnav.agent import SketchNavAgent
     from skena_bench.agents import EpisodeStart
     from skena_bench.env import SkeNaEnv
@@ -66,6 +66,8 @@ def play(job: tuple[str, str | None, int, list[str], int]) -> dict:
     errors, t0 = [], time.perf_counter()
     done = False
     while not done:
+        if no_heading:
+            obs = {k: v for k, v in obs.items() if k != "sketch_heading"}
         action = agent.act(obs)
         g = agent.trace()["goal"][-1]
         errors.append(math.hypot(*(np.asarray(g) - goal)))
@@ -90,12 +92,13 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=0, help="index of the first episode")
     ap.add_argument("--seed", type=int, default=1000, help="train episodes are drawn by seed + index")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    ap.add_argument("--no-heading", action="store_true", help="hide sketch_heading from the agent")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     if a.split == "train" and a.style is None:
         ap.error("--split train needs --style low or --style high")
-    jobs = [(a.split, a.style, i, a.set, a.seed) for i in range(a.first, a.first + a.episodes)]
+    jobs = [(a.split, a.style, i, a.set, a.seed, a.no_heading) for i in range(a.first, a.first + a.episodes)]
     t0 = time.perf_counter()
     with mp.get_context("fork").Pool(a.workers) as pool:
         rows = []
@@ -105,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
     print(file=sys.stderr)
     sr = np.mean([r["success"] for r in rows])
     err = {s: np.median([r["goal_error"][str(s)] for r in rows]) for s in STEPS}
-    summary = {"split": a.split, "style": a.style, "episodes": len(rows), "set": a.set,
+    summary = {"split": a.split, "style": a.style, "episodes": len(rows), "set": a.set, "no_heading": a.no_heading,
                "sr": float(100 * sr), "spl": float(100 * np.mean([r["spl"] for r in rows])),
                "stopped": float(np.mean([r["stopped"] for r in rows])),
                "median_goal_error": {str(k): float(v) for k, v in err.items()},
