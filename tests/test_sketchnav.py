@@ -119,3 +119,16 @@ def test_without_a_heading_the_belief_finds_the_rotation(env, two_rooms):
     found = belief.best[3]
     assert abs(math.remainder(found + heading, 2 * math.pi)) < math.radians(8)
     assert info["success"] == 1.0
+
+
+def test_a_scene_given_as_meshes_is_navigated_as_its_boxes_are(two_rooms):
+    # the two rooms imported as triangle meshes (what a user's .glb becomes): the same sketch, the same way through
+    from skena_bench.scenes.meshes import mesh_scene
+
+    meshes = mesh_scene(two_rooms)
+    env = SkeNaEnv(sketch_style="high", resolution=64)  # tiny renderer: PyBullet's own rays on the meshes
+    obs, _ = env.reset(seed=0, options={"episode": make_episode(meshes, (2.0, 2.0), 0.0, (8.0, 1.5)),
+                                        "scene": meshes})  # fmt: skip
+    info, _ = play(env, SketchNavAgent(), obs)
+    env.close()
+    assert info["success"] == 1.0

@@ -46,7 +46,7 @@ class SketchNavConfig:
     """Exploration map side, cells of ``map_cell`` (800 x 5 cm reach 20 m each way from the start)."""
     map_cell: float = 0.05
     """Exploration map cell, metres."""
-    stop_radius: float = 0.6
+    stop_radius: float = 0.4
     """STOP when the goal estimate lies this close, metres."""
     arrival_looks: int = 1
     """Full turns on the spot at an arrival before stopping there (each refines the belief near the goal)."""

@@ -45,7 +45,7 @@ class BeliefConfig:
     """Prior spread of the shear ``s``."""
     rotation_sd_degrees: float = 4.0
     """Prior spread of ``delta`` with a heading given (the high style rotates the drawing by up to 7 degrees)."""
-    sigma: float = 0.15
+    sigma: float = 0.1
     """Spread of an obstacle point's distance to the nearest stroke, metres."""
     floor: float = 0.05
     """Likelihood of an obstacle point the sketch does not explain (furniture, rooms off the route)."""
