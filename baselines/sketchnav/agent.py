@@ -94,6 +94,8 @@ class _Episode:
         """Refused forward moves in a row."""
         self.last_action: int | None = None
         self.last_pose: np.ndarray | None = None
+        self.pooled: tuple[np.ndarray, np.ndarray] | None = None
+        """This step's map pooled to planning cells (obstacles, explored), made when first needed."""
         self.plan: Plan | None = None
         self.plan_step = -(10**9)
         self.plan_goal: np.ndarray | None = None
@@ -160,6 +162,7 @@ class SketchNavAgent:
                 ep.bump_streak = 0
         ep.last_pose = pose
         ep.map.update(obs["depth"], pose)
+        ep.pooled = None
         x, y, yaw = pose
         if ep.step >= ep.task.max_steps - 1:
             return STOP  # the last step: a STOP can still succeed, a truncation cannot
@@ -209,12 +212,17 @@ class SketchNavAgent:
                 ep.bumps[r, q] = True
         ep.plan = None
 
+    def _pooled(self, ep: _Episode) -> tuple[np.ndarray, np.ndarray]:
+        if ep.pooled is None:
+            ep.pooled = (self._planner.pooled(ep.map.obstacles), self._planner.pooled(ep.map.explored))
+        return ep.pooled
+
     def _points(self, ep: _Episode) -> tuple[np.ndarray, np.ndarray]:
         """Start-frame centres of planning cells holding obstacles, and of cells seen free (evenly thinned)."""
         pl = self._planner
-        obstacles = pl.pooled(ep.map.obstacles)
+        obstacles, explored = self._pooled(ep)
         near = cv2.dilate(obstacles.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-        free = pl.pooled(ep.map.explored) & ~near
+        free = explored & ~near
         out = []
         for mask in (obstacles, free):
             r, c = np.nonzero(mask)
@@ -241,8 +249,8 @@ class SketchNavAgent:
             out[inside] = ink[row[inside].astype(np.int64), col[inside].astype(np.int64)]
             return out
 
-        seen = pl.pooled(ep.map.obstacles)
-        free = pl.pooled(ep.map.explored) & ~seen
+        seen, explored = self._pooled(ep)
+        free = explored & ~seen
         target = (float(goal[0]), float(goal[1]))
         # Cut off from the goal (a door narrower than the inflation makes it, bumps that sealed a gap): plan again
         # with a thinner margin, then without the bumps, which are forgotten from then on.
