@@ -7,6 +7,11 @@ Each episode is played in this process with the env's true goal kept aside (neve
 the goal estimate's error can be measured at every step. ``--set`` overrides a field of ``SketchNavConfig``
 (``stop_radius=0.5``) or of its parts (``belief.sigma=0.2``, ``planner.inflation=0.15``). Prints SR, SPL, the
 goal error at steps 0, 25, 50, 100 and 200, and writes every episode's numbers with ``--out``.
+
+    python -m skena_baselines.sketchnav.probe --measure-scale --style high --episodes 30 --seed 0
+
+measures the belief's scale prior instead: each train sketch's marker distance in pixels over the start-goal
+distance in metres (pixels per metre), its median and the spread of its log.
 """
 
 from __future__ import annotations
@@ -84,6 +89,21 @@ def play(job: tuple[str, str | None, int, list[str], int, bool]) -> dict:
 play.env_key = None
 
 
+def measure_scale(style: str, episodes: int, seed: int) -> dict:
+    from skena_bench.env import SkeNaEnv
+
+    env = SkeNaEnv(split="train", renderer="fast", resolution=32, sketch_style=style)
+    scales = []
+    for i in range(episodes):
+        obs, _ = env.reset(seed=seed + i)
+        size = obs["sketch"].shape[0]
+        pixels = float(np.linalg.norm((obs["sketch_goal"] - obs["sketch_start"]) * size))
+        scales.append(pixels / math.dist(env.episode.start_position, env.episode.goal_position))
+    k = np.asarray(scales)
+    return {"style": style, "episodes": episodes, "sketch_size": size, "median_px_per_m": float(np.median(k)),
+            "mean_px_per_m": float(k.mean()), "cv": float(k.std() / k.mean()), "log_sd": float(np.log(k).std())}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--split", default="train")
@@ -93,11 +113,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=1000, help="train episodes are drawn by seed + index")
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--no-heading", action="store_true", help="hide sketch_heading from the agent")
+    ap.add_argument("--measure-scale", action="store_true", help="measure the scale prior on train sketches")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--out", type=Path)
     a = ap.parse_args(argv)
     if a.split == "train" and a.style is None:
         ap.error("--split train needs --style low or --style high")
+    if a.measure_scale:
+        print(json.dumps(measure_scale(a.style, a.episodes, a.seed)))
+        return 0
     jobs = [(a.split, a.style, i, a.set, a.seed, a.no_heading) for i in range(a.first, a.first + a.episodes)]
     t0 = time.perf_counter()
     with mp.get_context("fork").Pool(a.workers) as pool:
