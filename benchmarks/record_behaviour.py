@@ -5,7 +5,7 @@
 
 An agent's identity on the leaderboard is its name, declared version and checkpoint sha256, not the bytes of its
 source file; ``tests/test_behaviour.py`` holds the shipped agents to that by replaying what this script recorded.
-Per agent (``CASES``: the agent and one val split, so that the seven agents cover the four splits), it picks
+Per agent (``CASES``: the agent and one val split, so that the eight agents cover the four splits), it picks
 ``EPISODES`` episodes of its committed results file (``leaderboard/results/<agent>_<split>.json``) that took at most
 ``MAX_STEPS`` actions (so the test stays quick; a success and a failure among them where the file has both),
 replays them with the run's seed, renderer and sizes (the file's run block) through the runner's ``play_episode``,
@@ -38,6 +38,7 @@ CASES = {
     "skenavigator-depth": "val_seen_high",
     "skenavigator-rgbd": "val_seen_low",
     "flodiff": "val_unseen_low",
+    "sketchnav": "val_unseen_high",
 }
 """Each shipped agent and the val split whose committed results it replays."""
 EPISODES = 5
