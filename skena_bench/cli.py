@@ -181,7 +181,7 @@ def _validate(args: argparse.Namespace) -> int:
 
 
 def _leaderboard(args: argparse.Namespace) -> int:
-    from skena_bench.eval.leaderboard import write_leaderboard
+    from skena_bench.eval.leaderboard import COMPARISONS_CSV, write_leaderboard
 
     if args.reproduce < 0:
         raise InvalidArgument(f"--reproduce {args.reproduce}: give a number of episodes, 0 or more (0: no replay)")
@@ -197,7 +197,7 @@ def _leaderboard(args: argparse.Namespace) -> int:
         print(f"skena-bench leaderboard: note: {note.message}", file=sys.stderr)
     print(md.read_text())
     page = f" and {md.with_suffix('.html')}" if args.html else ""
-    print(f"wrote {csv}, {md}{page} ({len(board)} rows)")
+    print(f"wrote {csv}, {csv.with_name(COMPARISONS_CSV)}, {md}{page} ({len(board)} rows)")
     return 0
 
 
@@ -349,13 +349,15 @@ def build_parser() -> argparse.ArgumentParser:
     v.add_argument("file", help="results JSON file")
     v.set_defaults(func=_validate)
 
-    lb = sub.add_parser("leaderboard", help="results files to leaderboard.csv and leaderboard.md",
+    lb = sub.add_parser("leaderboard", help="results files to leaderboard.csv, comparisons.csv and leaderboard.md",
                         epilog=EXAMPLES["leaderboard"])  # fmt: skip
     lb.add_argument("paths", nargs="*", default=["leaderboard/results"], help="results files or directories")
-    lb.add_argument("--out", default="runs/leaderboard", help="directory for leaderboard.csv and leaderboard.md "
-                    "(default runs/leaderboard; the committed board lives in leaderboard/)")  # fmt: skip
+    lb.add_argument("--out", default="runs/leaderboard", help="directory for leaderboard.csv, "
+                    "comparisons.csv and leaderboard.md (default runs/leaderboard; the committed board lives in "
+                    "leaderboard/)")  # fmt: skip
     lb.add_argument("--html", action="store_true", help="also write leaderboard.html: a self-contained page with "
-                    "sortable tables, SR/SPL bars with 95 %% intervals and SR against geodesic distance")  # fmt: skip
+                    "sortable tables, the comparisons, SR/SPL bars with 95 %% intervals (a bootstrap over scenes) "
+                    "and SR against geodesic distance")  # fmt: skip
     lb.add_argument(
         "--data",
         action="append",

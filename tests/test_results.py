@@ -17,6 +17,7 @@ from skena_bench.config import TaskConfig
 from skena_bench.dataset.store import Dataset
 from skena_bench.eval.leaderboard import _provenance_summary, runs_table, write_leaderboard
 from skena_bench.eval.schema import SCHEMA_VERSION, SchemaError, load_results, validate
+from skena_bench.eval.stats import scene_bootstrap
 from skena_bench.metrics import EpisodeMeasure, aggregate, soft_spl_paper
 from tests.conftest import write
 
@@ -551,7 +552,10 @@ def test_runs_table_recomputes_from_the_records(tmp_path, small):
     row = runs_table([path]).iloc[0]
     truth = aggregate(small["episodes"])
     assert row["SR"] == truth["success"]["mean"] == 25.0 and row["errors"] == 1 and row["status"] == "unverified"
-    assert row["SoftSPL-paper"] == truth["soft_spl_paper"]["mean"] and row["DTG ci95"] == truth["dtg"]["ci95"]
+    assert row["SoftSPL-paper"] == truth["soft_spl_paper"]["mean"]
+    # the interval is the scene bootstrap of the records, not the file's per-episode ci95
+    interval = scene_bootstrap([r["dtg"] for r in small["episodes"]], [r["scene_id"] for r in small["episodes"]])
+    assert (row["DTG lo"], row["DTG hi"]) == (interval.low, interval.high) and row["DTG lo"] < row["DTG hi"]
 
 
 def test_cli_leaderboard_over_an_empty_results_file(tmp_path, capsys):
@@ -580,7 +584,7 @@ def test_the_html_leaderboard_holds_every_row_escaped_with_its_charts(tmp_path, 
     assert body.index("oracle 1") < body.index("alpha 1") < body.index("&lt;script&gt;")
     assert 'data-value="30.000000"' in body  # alpha's SR on the split, a sort key
     assert page.count('aria-label="SR and SPL on') == 1 and 'aria-label="SR against geodesic distance"' in page
-    assert "<title>SR 30.0 ± " in page  # the bar's interval, from the recomputed aggregates
+    assert "<title>SR 30.0 [" in page  # the bar's interval, the scene bootstrap of the records
     details = page.split("<details>")[1].split("</details>")[0]  # each row's identity and provenance, in full
     assert details.count("<tr>") == 4 and f"<code>{'ab' * 32}</code>" in details and "alpha-agents" in details
 

@@ -20,6 +20,10 @@ does not change a number); when they disagree, none is ranked, since nothing in 
 says which is the original. A sketch-shuffle control (``run.sketch_shuffle``) is listed apart, as a control beside
 the agent's real result, never ranked; a person's play (the built-in ``human``) is listed apart too, since it
 cannot be replayed. ``reproduce_rows`` replays the first episodes of every ranked row in a new process.
+
+Every interval is a bootstrap over scenes (``stats``): a split's episodes share few scenes, so an interval over
+episodes would be far too narrow. ``comparisons`` pairs runs by episode: adjacent ranked agents, each agent's low
+minus high sketch style, each agent minus its sketch-shuffle control, each difference with its interval.
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ from skena_bench.config import TASK_VERSION, TaskConfig
 from skena_bench.core import Episode
 from skena_bench.dataset.splits import VAL_SPLITS
 from skena_bench.dataset.store import Dataset, DatasetError
+from skena_bench.errors import InvalidArgument
 from skena_bench.eval.schema import (
     AgentBlock,
     EpisodeRecord,
@@ -56,9 +61,17 @@ from skena_bench.eval.schema import (
     recompute_aggregates,
     record_mismatch,
 )
+from skena_bench.eval.stats import DRAWS, SEED, paired_difference, scene_bootstraps
+from skena_bench.metrics import PERCENT_METRICS
 
 METRICS = (("success", "SR"), ("spl", "SPL"), ("soft_spl", "SoftSPL"), ("soft_spl_paper", "SoftSPL-paper"),
            ("dtg", "DTG"))  # fmt: skip
+BOUNDS = ("lo", "hi")
+"""``<metric> lo`` and ``<metric> hi``: the ends of the metric's 95 % interval, a bootstrap over scenes (scenes
+resampled, then episodes within each drawn scene: ``stats.scene_bootstraps``) of the episode records, in the metric's
+unit. An asymmetric percentile interval, so its two ends are given, not a half-width."""
+METRIC_COLUMNS = [c for _, m in METRICS for c in (m, *(f"{m} {end}" for end in BOUNDS))]
+"""Each metric's mean and its interval, the columns of a run (and, per split, of a board row)."""
 GROUP = ["task_version", "dataset_version", "dataset_hash"]
 IDENTITY = ["agent", "agent_version", "checkpoint_sha256"]
 """What makes two rows the same agent (``agents.IDENTITY_FIELDS`` as columns): its name, the version it declares and
@@ -430,8 +443,14 @@ def verdict(r: ResultsFile, builtins: dict[str, bool], known: KnownDatasets) -> 
     return RANKED, ""
 
 
+def unit_scale(key: str) -> float:
+    """What a record's metric ``key`` is multiplied by on the board: 100 for one shown in percent, else 1."""
+    return 100.0 if key in PERCENT_METRICS else 1.0
+
+
 def _run_row(r: ResultsFile, path: Path, status: str, reason: str, data: str | None) -> dict[str, Any]:
-    """One run as a table row; every metric recomputed from the episode records; ``results`` is the file itself."""
+    """One run as a table row; every metric recomputed from the episode records, with its scene-bootstrap interval
+    (``BOUNDS``); ``results`` is the file itself."""
     agent = r["agent"]
     agg = recompute_aggregates(r["episodes"])
     row: dict[str, Any] = {
@@ -460,9 +479,11 @@ def _run_row(r: ResultsFile, path: Path, status: str, reason: str, data: str | N
         "data": data,
         "results": r,
     }
+    values = {key: [unit_scale(key) * float(record[key]) for record in r["episodes"]] for key, _ in METRICS}
+    intervals = scene_bootstraps(values, [record["scene_id"] for record in r["episodes"]])
     for key, label in METRICS:
         row[label] = agg[key]["mean"]
-        row[f"{label} ci95"] = agg[key]["ci95"]
+        row[f"{label} {BOUNDS[0]}"], row[f"{label} {BOUNDS[1]}"] = intervals[key].low, intervals[key].high
     return row
 
 
@@ -470,7 +491,7 @@ AGENT_BLOCK_IDENTITY = IDENTITY_FIELDS
 """``IDENTITY`` as the keys of a results file's agent block."""
 RUN_COLUMNS = [*GROUP, *AGENT, *PROVENANCE, "split", "status", "sketch_shuffle", "episodes", "errors", "end_time",
                "file", "reason", "used", "superseded", "superseded_by", "reproduced", "data", "results",
-               *(c for _, m in METRICS for c in (m, f"{m} ci95"))]  # fmt: skip
+               *METRIC_COLUMNS]  # fmt: skip
 """The columns of ``runs_table``: ``used`` (on the board: not refused, not superseded), ``reason`` (why a run is
 not ranked, or which of several files is used), ``superseded`` (the other files of the same identity, split and
 status), ``superseded_by``, ``reproduced`` (``reproduce_rows``), ``data`` (the ``--data`` argument of its dataset)
@@ -691,7 +712,8 @@ def _provenance_summary(row: pd.Series, splits: list[str], key: str) -> str:
 
 
 def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
-    """Wide table: one row per identity, dataset and status, ``<split> <metric>`` columns, ranked within datasets.
+    """Wide table: one row per identity, dataset and status, ``<split> <metric>`` columns (each with its interval,
+    ``<split> <metric> lo`` and ``hi``: ``BOUNDS``), ranked within datasets.
 
     Only the used runs of ``runs`` (``runs_table``: not refused, not superseded) appear. Only ``ranked`` rows get
     a rank, by mean SR over the val splits (then mean SPL), agents missing a split after complete ones; the rows
@@ -705,11 +727,11 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
         return pd.DataFrame()
     index = [*GROUP, *AGENT, "status", "sketch_shuffle"]
     keyed = val.astype({"episodes": int}).set_index([*index, "split"])  # int: refused rows made the column float
-    numbers = keyed[[m for _, m in METRICS] + ["episodes"]].unstack("split")
+    numbers = keyed[[*METRIC_COLUMNS, "episodes"]].unstack("split")
     texts = keyed[PER_SPLIT_TEXT + PROVENANCE].unstack("split").fillna("")
     wide = pd.concat([numbers, texts], axis=1)
     wide.columns = [f"{split} {metric}" for metric, split in wide.columns]
-    columns = (*[m for _, m in METRICS], "episodes", *PER_SPLIT_TEXT, *PROVENANCE)
+    columns = (*METRIC_COLUMNS, "episodes", *PER_SPLIT_TEXT, *PROVENANCE)
     ordered = [f"{s} {m}" for s in VAL_SPLITS for m in columns if f"{s} {m}" in wide]
     wide = wide[ordered].reset_index()
     present = [s for s in VAL_SPLITS if f"{s} SR" in wide]
@@ -732,6 +754,104 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     wide.loc[ranked, "rank"] = wide[ranked].groupby(GROUP).cumcount() + 1
     front = [*GROUP, "rank", "status", *BOARD_AGENT, "sketch_shuffle", "splits", "mean SR", "mean SPL", "reproduced"]
     return wide[front + [c for c in wide.columns if c not in front]].reset_index(drop=True)
+
+
+ADJACENT, STYLE_GAP, VS_CONTROL = "adjacent ranks", "low minus high", "agent minus control"
+"""The kinds of comparison (``comparisons``): a ranked agent minus the next one below it on a split; an agent on a
+low-style split minus on its high-style split (the same episodes in the two sketch styles); an agent minus its
+sketch-shuffle control on a split."""
+COMPARED = (("success", "SR"), ("spl", "SPL"))
+"""The metrics adjacent agents are compared on; style gaps and controls on the first (SR) only."""
+STYLE_PAIRS = (("val_seen_low", "val_seen_high"), ("val_unseen_low", "val_unseen_high"))
+"""Splits that hold the same episodes (the same episode ids) in the low and the high sketch style (SPEC section 4)."""
+COMPARISONS_CSV = "comparisons.csv"
+"""The file of ``comparisons``, beside ``leaderboard.csv``."""
+COMPARISON_COLUMNS = [*GROUP, "comparison", "split", "a", "b", "a rank", "b rank", "metric", "a mean", "b mean",
+                      "difference", "low", "high", "significant", "episodes", "scenes"]  # fmt: skip
+"""The columns of ``comparisons.csv``, one row per pair of runs and metric: ``comparison`` its kind (``ADJACENT``,
+``STYLE_GAP``, ``VS_CONTROL``), ``split`` the split (for a style gap ``<low split> - <high split>``), ``a`` and ``b``
+the two rows' labels as the board shows them and their ranks, ``a mean`` and ``b mean`` the metric over the paired
+episodes, ``difference`` the mean of a - b over them with its 95 % interval ``low`` to ``high`` (the scene bootstrap
+of ``stats.paired_difference``), ``significant`` whether that interval excludes zero, ``episodes`` and ``scenes``
+how many the pairs cover. SR and SPL in percentage points."""
+
+
+def comparisons(board: pd.DataFrame, runs: pd.DataFrame, labels: pd.Series) -> pd.DataFrame:
+    """Paired differences with scene-bootstrap intervals (``COMPARISON_COLUMNS``), per task and dataset table:
+
+    - ``ADJACENT``: per split, the ranked rows that are not privileged, in rank order, each minus the next one below
+      it that holds the split, on SR and SPL (a privileged row is an upper bound, not a competitor);
+    - ``STYLE_GAP``: every ranked row's SR on a low split minus on the high split of the same episodes;
+    - ``VS_CONTROL``: every ranked row's SR minus its sketch-shuffle control's (the row of the same identity; a
+      partial control is compared over the episodes it holds), per split.
+
+    Runs are paired by episode id over the episodes both hold. ``board`` is ``leaderboard(runs)``, ``labels`` its
+    ``agent_labels``; ``runs`` give each row's episode records.
+    """
+    if board.empty:
+        return pd.DataFrame(columns=COMPARISON_COLUMNS)
+    key = [*GROUP, *AGENT, "status", "sketch_shuffle"]
+    used = runs[runs["used"]]
+    records = {(*row[key], row["split"]): row["results"]["episodes"] for _, row in used.iterrows()}
+    found: list[dict[str, Any]] = []
+
+    def compare(kind: str, i: int, j: int, a_split: str, b_split: str, metrics: tuple[tuple[str, str], ...]) -> None:
+        a, b = records.get((*board.loc[i, key], a_split)), records.get((*board.loc[j, key], b_split))
+        if a is None or b is None:
+            return
+        split = a_split if a_split == b_split else f"{a_split} - {b_split}"
+        a_ids, b_ids = {r["episode_id"] for r in a}, {r["episode_id"] for r in b}
+        for field, metric in metrics:
+            scale = unit_scale(field)
+            try:
+                difference = paired_difference(a, b, field, scale)
+            except InvalidArgument as exc:
+                warnings.warn(f"{labels[i]} against {labels[j]} on {split}: not compared: {exc}", stacklevel=3)
+                return
+            a_mean = scale * np.mean([r[field] for r in a if r["episode_id"] in b_ids])
+            b_mean = scale * np.mean([r[field] for r in b if r["episode_id"] in a_ids])
+            found.append({**board.loc[i, GROUP].to_dict(), "comparison": kind, "split": split, "a": labels[i],
+                          "b": labels[j], "a rank": board.at[i, "rank"], "b rank": board.at[j, "rank"],
+                          "metric": metric, "a mean": a_mean, "b mean": b_mean,
+                          "difference": difference.mean, "low": difference.low, "high": difference.high,
+                          "significant": difference.excludes_zero, "episodes": difference.episodes,
+                          "scenes": difference.scenes})  # fmt: skip
+
+    for _, group in board.groupby(GROUP, sort=True):
+        ranked = group[group["status"] == RANKED].sort_values("rank")
+        chain = ranked[~ranked["privileged"].astype(bool)]
+        for split in VAL_SPLITS:
+            holding = [i for i in chain.index if (*board.loc[i, key], split) in records]
+            for upper, lower in zip(holding, holding[1:]):
+                compare(ADJACENT, upper, lower, split, split, COMPARED)
+        for i in ranked.index:
+            for low, high in STYLE_PAIRS:
+                compare(STYLE_GAP, i, i, low, high, COMPARED[:1])
+        controls = group[group["sketch_shuffle"].astype(bool) & group["status"].isin([CONTROL, PARTIAL])]
+        for i in ranked.index:
+            for j in controls.index[(controls[IDENTITY] == ranked.loc[i, IDENTITY]).all(axis=1)]:
+                for split in VAL_SPLITS:
+                    compare(VS_CONTROL, i, j, split, split, COMPARED[:1])
+    table = pd.DataFrame(found, columns=COMPARISON_COLUMNS)
+    return table.astype({"a rank": "Int64", "b rank": "Int64", "significant": bool})
+
+
+def _difference_cell(row: pd.Series) -> str:
+    significant = " significant" if row["significant"] else ""
+    return f"{row['difference']:+.1f} [{row['low']:+.1f}, {row['high']:+.1f}]{significant}"
+
+
+def comparison_cells(rows: pd.DataFrame) -> pd.DataFrame:
+    """``comparisons`` of one table as text, one line per pair of runs: ``comparison``, ``split``, ``a``, ``b``, per
+    compared metric ``<metric> a - b`` (``+3.0 [+0.5, +6.8] significant``, ``–`` where not compared), ``episodes``."""
+    lines = []
+    for (kind, split, a, b), pair in rows.groupby(["comparison", "split", "a", "b"], sort=False):
+        line = {"comparison": kind, "split": split, "a": a, "b": b}
+        by_metric = pair.set_index("metric")
+        for _, metric in COMPARED:
+            line[f"{metric} a - b"] = _difference_cell(by_metric.loc[metric]) if metric in by_metric.index else "–"
+        lines.append(line | {"episodes": str(pair["episodes"].iloc[0])})
+    return pd.DataFrame(lines)
 
 
 def markdown_cell(value: object) -> str:
@@ -820,14 +940,32 @@ FOOTNOTE = (
     "(conflicting). [sketch-shuffle] marks a sketch-shuffle control (each episode played with another episode's "
     "sketch of its split): an agent that scores as well there is not using the sketch; controls are never ranked. "
     "A row is an agent's name, declared version and checkpoint sha256; where its code came from (spec, distribution "
-    "and version, source sha256, git commit) is provenance, in the CSV's columns and the HTML page's details.\n"
+    "and version, source sha256, git commit) is provenance, in the CSV's columns and the HTML page's details. "
+    "Each number's 95 % interval is a bootstrap over scenes (the scenes resampled, then the episodes within each "
+    f"drawn scene; {DRAWS} draws, seed {SEED}), not over episodes, since a split's episodes share few scenes: in the "
+    "CSV as `<split> <metric> lo` and `hi`, on the HTML page in the bars and the intervals table.\n"
+)
+COMPARISON_NOTE = (
+    "Differences a - b in percentage points over the episodes both runs hold (paired by episode id), with the 95 % "
+    "interval of the same bootstrap over scenes; significant when the interval excludes zero. adjacent ranks: each "
+    "ranked agent (privileged ones aside) minus the next one below it; low minus high: an agent on the same episodes "
+    "drawn in the low and the high sketch style; agent minus control: an agent minus its sketch-shuffle control. "
+    "All of them are in comparisons.csv."
 )
 
 
-def to_markdown(board: pd.DataFrame, runs: pd.DataFrame | None = None) -> str:
+def _comparison_markdown(cells: pd.DataFrame) -> list[str]:
+    """Lines of the Markdown table of ``comparison_cells``."""
+    lines = ["| " + " | ".join(cells.columns) + " |", "|" + "---|" * len(cells.columns)]
+    return lines + ["| " + " | ".join(markdown_cell(v) for v in line) + " |" for line in cells.itertuples(index=False)]
+
+
+def to_markdown(board: pd.DataFrame, runs: pd.DataFrame | None = None, compared: pd.DataFrame | None = None) -> str:
     """The leaderboard as Markdown: per task and dataset version a ranked table, then the runs listed apart with
-    their reasons, then (from ``runs``, when given) the files refused or superseded."""
+    their reasons, then (from ``compared``, ``comparisons``, when given) the paired comparisons, then (from ``runs``,
+    when given) the files refused or superseded."""
     notes = file_notes(runs) if runs is not None else []
+    pairs = dict(tuple(compared.groupby(GROUP))) if compared is not None else {}
     out = []
     if board.empty:
         out.append("No results yet.\n")
@@ -850,6 +988,10 @@ def to_markdown(board: pd.DataFrame, runs: pd.DataFrame | None = None) -> str:
         why = _reasons(group[~ranked], splits, labels)
         if why:
             out += ["Why they are not ranked:\n", *why, ""]
+        if (task, dataset, digest) in pairs:
+            out += ["Comparisons, paired by episode, with 95 % intervals of a bootstrap over scenes:\n",
+                    *_comparison_markdown(comparison_cells(pairs[task, dataset, digest])), "", COMPARISON_NOTE,
+                    ""]  # fmt: skip
     for heading, files in notes:
         out += [f"{heading}:\n", *(f"- {markdown_cell(file)}: {markdown_cell(why)}" for file, why in files), ""]
     if not board.empty or notes:
@@ -864,8 +1006,8 @@ def write_leaderboard(
     data_dirs: Iterable[str | Path] = (),
     reproduce: int = 0,
 ) -> tuple[Path, Path, pd.DataFrame]:
-    """Build the leaderboard from results files; writes ``leaderboard.csv`` and ``leaderboard.md`` (and, with
-    ``html_page``, ``leaderboard.html``: ``skena_bench.eval.leaderboard_html``).
+    """Build the leaderboard from results files; writes ``leaderboard.csv``, ``comparisons.csv`` (``comparisons``)
+    and ``leaderboard.md`` (and, with ``html_page``, ``leaderboard.html``: ``skena_bench.eval.leaderboard_html``).
 
     Claims are checked against the embedded dataset and the dataset directories ``data_dirs``. With ``reproduce``
     K > 0, every ranked row's split is replayed over its first K episodes (``reproduce_rows``) and the
@@ -875,17 +1017,21 @@ def write_leaderboard(
     if reproduce > 0:
         runs["reproduced"] = reproduce_rows(runs, reproduce)
     board = leaderboard(runs)
+    labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
+    compared = comparisons(board, runs, labels)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     csv, md = out / "leaderboard.csv", out / "leaderboard.md"
     board.apply(lambda column: column.map(csv_cell)).to_csv(csv, index=False, float_format="%.4f")
-    md.write_text(to_markdown(board, runs))
+    compared.apply(lambda column: column.map(csv_cell)).to_csv(out / COMPARISONS_CSV, index=False, float_format="%.4f")
+    md.write_text(to_markdown(board, runs, compared))
     if html_page:
         from skena_bench.eval.leaderboard_html import to_html
 
-        labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
         used = runs[runs["used"]] if not runs.empty else runs
         details = [k for k in BOARD_AGENT if k not in AGENT[:2] + ["privileged"]]  # the label says those
-        page = to_html(board, used, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL, file_notes(runs), details)
+        tables = {key: comparison_cells(rows) for key, rows in compared.groupby(GROUP)}
+        page = to_html(board, used, labels, FOOTNOTE, GROUP, AGENT, RANKED, CONTROL, file_notes(runs), details,
+                       [m for _, m in METRICS], tables, COMPARISON_NOTE)  # fmt: skip
         (out / "leaderboard.html").write_text(page)
     return csv, md, board

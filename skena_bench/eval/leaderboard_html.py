@@ -3,9 +3,10 @@ elsewhere, so it opens from disk and can be mailed or published as it is.
 
 Per task and dataset version: the ranked table (click a column head to sort; privileged rows marked †, controls
 and partial runs in their own tables), each row's details (its identity and where its code came from: spec,
-distribution and version, source sha256, checkpoint sha256, git commit), per val split a bar chart of SR and SPL with
-their 95 % intervals, and per agent SR against the episode's geodesic distance (the episode records binned by
-distance); under them the files refused or superseded, with why. Every name is escaped (``html.escape``); the
+distribution and version, source sha256, checkpoint sha256, git commit), each row's 95 % intervals (a bootstrap over
+scenes), the paired comparisons (adjacent ranks, low minus high, agent minus control), per val split a bar chart of
+SR and SPL with their intervals, and per agent SR against the episode's geodesic distance (the episode records
+binned by distance); under them the files refused or superseded, with why. Every name is escaped (``html.escape``); the
 charts are inline SVG drawn here. Nothing is read from disk here: the records come from the runs table, as the
 leaderboard checked them.
 """
@@ -13,7 +14,7 @@ leaderboard checked them.
 from __future__ import annotations
 
 import html
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -103,25 +104,57 @@ def details_table(rows: pd.DataFrame, labels: pd.Series, keys: list[str]) -> str
             + "</tbody></table></details>")  # fmt: skip
 
 
+def intervals_table(rows: pd.DataFrame, labels: pd.Series, splits: list[str], metrics: Sequence[str]) -> str:
+    """A folded table of each row's 95 % intervals (``<split> <metric> lo`` and ``hi``): ``mean [lo, hi]`` per split
+    and metric."""
+    head = '<th class="agent">agent</th><th>status</th>'
+    head += "".join(f"<th>{_esc(s)} {_esc(m)}</th>" for s in splits for m in metrics)
+    body = []
+    for i, row in rows.iterrows():
+        cells = [f'<td class="agent">{_esc(labels[i])}</td>', f"<td>{_esc(row['status'])}</td>"]
+        for s in splits:
+            for m in metrics:
+                digits = 2 if m == "DTG" else 1
+                mean, low, high = (_number(row.get(f"{s} {m}{end}"), digits)[0] for end in ("", " lo", " hi"))
+                cells.append(f"<td>{mean} [{low}, {high}]</td>" if mean != "-" else "<td>-</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return ("<details><summary>Intervals: each number's 95 % interval, a bootstrap over scenes (scenes resampled, "
+            'then episodes within each drawn scene)</summary><table class="details"><thead><tr>' + head
+            + "</tr></thead><tbody>" + "".join(body) + "</tbody></table></details>")  # fmt: skip
+
+
+def comparisons_table(cells: pd.DataFrame) -> str:
+    """A sortable table of paired comparisons, one line per pair (``leaderboard.comparison_cells``, all text)."""
+    head = "".join(f'<th class="agent">{_esc(c)}</th>' if c in ("a", "b") else f"<th>{_esc(c)}</th>"
+                   for c in cells.columns)  # fmt: skip
+    body = []
+    for line in cells.itertuples(index=False):
+        row = [f'<td class="agent" data-value="{_esc(v)}">{_esc(v)}</td>' if c in ("a", "b")
+               else f'<td data-value="{_esc(v)}">{_esc(v)}</td>' for c, v in zip(cells.columns, line)]  # fmt: skip
+        body.append("<tr>" + "".join(row) + "</tr>")
+    return ('<table class="sortable comparisons"><thead><tr>' + head + "</tr></thead><tbody>" + "".join(body)
+            + "</tbody></table>")  # fmt: skip
+
+
 def bar_chart(split: str, runs: pd.DataFrame, labels: dict[str, str]) -> str:
-    """Inline SVG: SR and SPL (percent) of each agent on ``split``, best SR first, with 95 % interval whiskers."""
+    """Inline SVG: SR and SPL (percent) of each agent on ``split``, best SR first, with whiskers from their 95 %
+    intervals (``SR lo`` to ``SR hi``: the bootstrap over scenes)."""
     rows = runs[runs["split"] == split].sort_values("SR", ascending=False, kind="stable")
     width, height, left, bottom, top = 560, 60 + 26 * max(len(rows), 1), 230, 30, 24
     scale = (width - left - 20) / 100.0
     parts = [f'<svg xmlns="http://www.w3.org/2000/svg" width="{width}" height="{height}" role="img" '
              f'aria-label="SR and SPL on {_esc(split)}">',
              f'<text x="4" y="16" font-size="13" font-weight="bold">{_esc(split)}: SR (dark) and SPL '
-             '(light), % with 95 % CI</text>']  # fmt: skip
+             '(light), % with 95 % intervals</text>']  # fmt: skip
     for k, (_, row) in enumerate(rows.iterrows()):
         y = top + 26 * k
         parts.append(f'<text x="{left - 6}" y="{y + 15}" font-size="11" text-anchor="end">'
                      f"{_esc(labels.get(row['key'], row['agent']))}</text>")  # fmt: skip
         for j, (metric, color) in enumerate((("SR", "#2b5d8a"), ("SPL", "#8fb5d9"))):
-            mean, ci = float(row[metric]), float(row[f"{metric} ci95"])
+            mean, lo, hi = float(row[metric]), float(row[f"{metric} lo"]), float(row[f"{metric} hi"])
             yy = y + 2 + 10 * j
             parts.append(f'<rect x="{left}" y="{yy}" width="{mean * scale:.1f}" height="9" fill="{color}">'
-                         f"<title>{metric} {mean:.1f} ± {ci:.1f}</title></rect>")  # fmt: skip
-            lo, hi = max(0.0, mean - ci), min(100.0, mean + ci)
+                         f"<title>{metric} {mean:.1f} [{lo:.1f}, {hi:.1f}]</title></rect>")  # fmt: skip
             parts.append(f'<line x1="{left + lo * scale:.1f}" x2="{left + hi * scale:.1f}" y1="{yy + 4.5}" '
                          f'y2="{yy + 4.5}" stroke="#000" stroke-width="1"/>')  # fmt: skip
     axis_y = height - bottom + 6
@@ -196,13 +229,19 @@ def to_html(
     control: str,
     notes: Iterable[tuple[str, list[tuple[str, str]]]] = (),
     details: Iterable[str] = (),
+    metrics: Sequence[str] = (),
+    comparisons: Mapping[tuple, pd.DataFrame] | None = None,
+    comparison_note: str = "",
 ) -> str:
     """The whole page for a leaderboard ``board`` (``leaderboard.leaderboard()``) and its used ``runs``
     (``runs_table()``, with their ``results``): ``group_keys`` are the columns that make one table (task and
     dataset), ``agent_keys`` an agent's identity (its last one the privileged flag), ``ranked`` and ``control`` the
     status of ranked rows and of sketch-shuffle controls (the leaderboard module's ``GROUP``, ``AGENT``, ``RANKED``
     and ``CONTROL``), ``notes`` the files not on the board (``leaderboard.file_notes``: heading, [(file, why)]),
-    ``details`` the columns of each row's details (identity and provenance; none: no details)."""
+    ``details`` the columns of each row's details (identity and provenance; none: no details), ``metrics`` the
+    metrics whose intervals (``<split> <metric> lo`` and ``hi``) the intervals table shows (none: no table),
+    ``comparisons`` each table's paired comparisons as text (``leaderboard.comparison_cells``, by the ``group_keys``
+    values) and ``comparison_note`` what they mean."""
     GROUP, AGENT, RANKED, CONTROL = group_keys, agent_keys, ranked, control  # noqa: N806 - as the module names them
 
     out = ["<!DOCTYPE html>", '<html lang="en"><head><meta charset="utf-8">', "<title>skena-bench leaderboard</title>",
@@ -228,6 +267,12 @@ def to_html(
                     _table(group[is_control], labels, "status", splits)]  # fmt: skip
         if details:
             out.append(details_table(group, labels, list(details)))
+        if metrics:
+            out.append(intervals_table(group, labels, splits, metrics))
+        compared = (comparisons or {}).get((task, dataset, digest))
+        if compared is not None and len(compared):
+            out += ["<h3>Comparisons, paired by episode</h3>", comparisons_table(compared),
+                    f'<p class="note">{_esc(comparison_note)}</p>']  # fmt: skip
         mine = runs[(runs["task_version"] == task) & (runs["dataset_version"] == dataset)
                     & (runs["dataset_hash"] == digest)]  # fmt: skip
         charts = [bar_chart(s, mine[mine["status"].isin([RANKED, CONTROL])], label_of) for s in splits]
