@@ -22,7 +22,9 @@ import numpy as np
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--splits", nargs="+", default=["val_seen_low", "val_seen_high", "val_unseen_low", "val_unseen_high"])
+    ap.add_argument(
+        "--splits", nargs="+", default=["val_seen_low", "val_seen_high", "val_unseen_low", "val_unseen_high"]
+    )
     ap.add_argument("--episodes", type=int, default=20)
     ap.add_argument("--out", type=Path, help="write the table as JSON here too")
     a = ap.parse_args(argv)

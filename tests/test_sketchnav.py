@@ -14,7 +14,6 @@ from skena_baselines.sketchnav.sketchmap import SketchUnreadable, read_sketch
 
 from skena_bench.agents import EpisodeStart
 from skena_bench.env import SkeNaEnv
-
 from tests.conftest import make_episode
 
 

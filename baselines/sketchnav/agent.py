@@ -26,12 +26,12 @@ from typing import Any
 
 import cv2
 import numpy as np
-
-from skena_bench.agents import EpisodeStart
-from skena_bench.nav.mapping import ExplorationMap, MapConfig
 from skena_baselines.sketchnav.belief import BeliefConfig, TransformBelief
 from skena_baselines.sketchnav.planner import Plan, Planner, PlannerConfig
 from skena_baselines.sketchnav.sketchmap import InkConfig, SketchMap, read_sketch
+
+from skena_bench.agents import EpisodeStart
+from skena_bench.nav.mapping import ExplorationMap, MapConfig
 
 STOP, FORWARD, LEFT, RIGHT = 0, 1, 2, 3
 
@@ -254,7 +254,11 @@ class SketchNavAgent:
         target = (float(goal[0]), float(goal[1]))
         # Cut off from the goal (a door narrower than the inflation makes it, bumps that sealed a gap): plan again
         # with a thinner margin, then without the bumps, which are forgotten from then on.
-        for inflation, bumps in ((None, True), (self.config.tight_inflation, True), (self.config.tight_inflation, False)):
+        for inflation, bumps in (
+            (None, True),
+            (self.config.tight_inflation, True),
+            (self.config.tight_inflation, False),
+        ):
             obstacles = seen | ep.bumps if bumps else seen
             ep.plan = pl.plan(obstacles, free, target, [here, (0.0, 0.0)], sketch_wall, inflation)
             if ep.plan is not None and math.isfinite(pl.time_at(ep.plan, *here)):

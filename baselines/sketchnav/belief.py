@@ -26,7 +26,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
-
 from skena_baselines.sketchnav.sketchmap import SketchMap
 
 
@@ -152,8 +151,9 @@ class TransformBelief:
     def score(self, particles: np.ndarray, obstacle_pts: np.ndarray, free_pts: np.ndarray) -> np.ndarray:
         """The log-posterior (up to a constant) of each particle given the map's points (start frame, metres)."""
         cfg = self.config
-        ll = _scores(particles, self.base, self.sketch.start, self.sketch.distance,
-                     np.ascontiguousarray(obstacle_pts, dtype=np.float64), np.ascontiguousarray(free_pts, dtype=np.float64),
+        obstacles = np.ascontiguousarray(obstacle_pts, dtype=np.float64)
+        free = np.ascontiguousarray(free_pts, dtype=np.float64)
+        ll = _scores(particles, self.base, self.sketch.start, self.sketch.distance, obstacles, free,
                      cfg.sigma, cfg.floor, cfg.free_on_ink, cfg.free_penalty)  # fmt: skip
         return cfg.effective_points * ll + self.log_prior(particles)
 

@@ -51,6 +51,7 @@ def configured(overrides: list[str]):
 def play(job: tuple[str, str | None, int, list[str], int, bool]) -> dict:
     split, style, index, overrides, seed, no_heading = job
     from skena_baselines.sketchnav.agent import SketchNavAgent
+
     from skena_bench.agents import EpisodeStart
     from skena_bench.env import SkeNaEnv
 
@@ -100,8 +101,15 @@ def measure_scale(style: str, episodes: int, seed: int) -> dict:
         pixels = float(np.linalg.norm((obs["sketch_goal"] - obs["sketch_start"]) * size))
         scales.append(pixels / math.dist(env.episode.start_position, env.episode.goal_position))
     k = np.asarray(scales)
-    return {"style": style, "episodes": episodes, "sketch_size": size, "median_px_per_m": float(np.median(k)),
-            "mean_px_per_m": float(k.mean()), "cv": float(k.std() / k.mean()), "log_sd": float(np.log(k).std())}
+    return {
+        "style": style,
+        "episodes": episodes,
+        "sketch_size": size,
+        "median_px_per_m": float(np.median(k)),
+        "mean_px_per_m": float(k.mean()),
+        "cv": float(k.std() / k.mean()),
+        "log_sd": float(np.log(k).std()),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

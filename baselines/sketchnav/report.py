@@ -10,7 +10,7 @@ goal belief's error along the episodes, and the failures by cause.
 
 - **Paired differences** (agent minus control, or one split's agent minus another's on the same episodes) with a
   95 % interval from a bootstrap over scenes: the scenes are resampled, then the episodes within each drawn scene
-  (SPEC section 5's intervals; 400 unseen episodes come from only 11 scenes).
+  (SPEC section 5's intervals, ``skena_bench.eval.stats``; 400 unseen episodes come from only 11 scenes).
 - **Goal error at steps 0, 25, 50, 100, 200**: the distance between the belief's goal and the true goal, in the
   start frame, metres. An episode that ended before step k counts with its last estimate (what it stopped on), so
   the curve is over the same episodes at every step. Step 0 is the prior's mode: one constant scale times the
@@ -55,33 +55,14 @@ def load(directory: Path, agent: str) -> dict[tuple[str, bool], dict[str, Any]]:
     return found
 
 
-def scene_bootstrap(values: np.ndarray, scenes: list[str], draws: int = 2000, seed: int = 0) -> tuple[float, float]:
-    """95 % interval of the mean of ``values`` (one per episode) resampling scenes, then episodes within them."""
-    rng = np.random.default_rng(seed)
-    groups = {}
-    for v, s in zip(values, scenes):
-        groups.setdefault(s, []).append(v)
-    arrays = [np.asarray(g, dtype=np.float64) for g in groups.values()]
-    means = np.empty(draws)
-    for d in range(draws):
-        picked = rng.integers(len(arrays), size=len(arrays))
-        total = count = 0.0
-        for i in picked:
-            g = arrays[i]
-            total += g[rng.integers(len(g), size=len(g))].sum()
-            count += len(g)
-        means[d] = total / count
-    lo, hi = np.percentile(means, [2.5, 97.5])
-    return float(lo), float(hi)
+def paired(
+    a: dict[str, Any], b: dict[str, Any], key: str = "success", scale: float = 100.0
+) -> tuple[float, float, float]:
+    """(mean, low, high) of ``a - b`` per episode, paired by episode id, with the leaderboard's scene bootstrap."""
+    from skena_bench.eval.stats import paired_difference
 
-
-def paired(a: dict[str, Any], b: dict[str, Any], key: str = "success", scale: float = 100.0) -> tuple[float, float, float]:
-    """(mean, low, high) of ``a - b`` per episode, paired by episode id, with the scene bootstrap."""
-    bi = {e["episode_id"]: e for e in b["episodes"]}
-    pairs = [(e[key] - bi[e["episode_id"]][key], e["scene_id"]) for e in a["episodes"] if e["episode_id"] in bi]
-    diff = np.array([p[0] for p in pairs], dtype=np.float64) * scale
-    lo, hi = scene_bootstrap(diff, [p[1] for p in pairs])
-    return float(diff.mean()), lo, hi
+    interval = paired_difference(a["episodes"], b["episodes"], key, scale)
+    return interval.mean, interval.low, interval.high
 
 
 def traces(directory: Path) -> list[dict[str, Any]]:
@@ -171,7 +152,11 @@ def main(argv: list[str] | None = None) -> int:
         lines.append(f"| {split} | {ag['success']['mean']:.1f} | {ag['spl']['mean']:.1f} | "
                      f"{ag['soft_spl']['mean']:.1f} | {ag['dtg']['mean']:.2f} | {sr_control} | {diff} | "
                      f"{len(data['episodes'])} |")  # fmt: skip
-    lines += ["", "Low minus high, paired by episode (the same episodes in two styles), SR points, 95 % scene bootstrap:", ""]
+    lines += [
+        "",
+        "Low minus high, paired by episode (the same episodes in two styles), SR points, 95 % scene bootstrap:",
+        "",
+    ]
     for group in ("val_seen", "val_unseen"):
         low, high = found.get((f"{group}_low", False)), found.get((f"{group}_high", False))
         if low and high:
@@ -187,12 +172,17 @@ def main(argv: list[str] | None = None) -> int:
             runs = traces(d)
             errors[split] = goal_errors(runs)
             table[split] = Counter(c for r in runs if (c := cause(r)) is not None)
-            per_episode[split] = {r["episode_id"]: {"goal_error": dict(zip(map(str, STEPS), np.round(e, 3).tolist())),
-                                                    "cause": cause(r)} for r, e in zip(runs, errors[split])}  # fmt: skip
+            per_episode[split] = {
+                r["episode_id"]: {"goal_error": dict(zip(map(str, STEPS), np.round(e, 3).tolist())), "cause": cause(r)}
+                for r, e in zip(runs, errors[split])
+            }
+        header = "| split | " + " | ".join(f"step {k}" for k in STEPS) + " |"
         lines += ["", "Goal error of the belief, metres, median (% within 1 m), the same episodes at every step:", "",
-                  "| split | " + " | ".join(f"step {k}" for k in STEPS) + " |", "|---|" + "---|" * len(STEPS)]  # fmt: skip
+                  header, "|---|" + "---|" * len(STEPS)]  # fmt: skip
         for split, e in errors.items():
-            cells = [f"{np.nanmedian(e[:, j]):.2f} ({100 * np.nanmean(e[:, j] <= 1.0):.0f} %)" for j in range(len(STEPS))]
+            cells = [
+                f"{np.nanmedian(e[:, j]):.2f} ({100 * np.nanmean(e[:, j] <= 1.0):.0f} %)" for j in range(len(STEPS))
+            ]
             lines.append(f"| {split} ({len(e)} ep.) | " + " | ".join(cells) + " |")
         lines += ["", "Failures by cause (episodes):", "", "| cause | " + " | ".join(table) + " |",
                   "|---|" + "---|" * len(table)]  # fmt: skip
