@@ -50,13 +50,13 @@ class SketchNavConfig:
     """STOP when the goal estimate lies this close, metres."""
     arrival_looks: int = 1
     """Full turns on the spot at an arrival before stopping there (each refines the belief near the goal)."""
-    update_every: int = 4
+    update_every: int = 6
     """Steps between belief updates while travelling."""
     start_rounds: int = 6
     """Re-score and resample rounds after the first look around."""
     look_rounds: int = 3
     """Rounds after an arrival's look around."""
-    replan_every: int = 3
+    replan_every: int = 5
     """Steps between re-plans (also on a blocked move, and when the goal estimate moves by ``replan_shift``)."""
     replan_shift: float = 0.3
     """A goal estimate that moves this far triggers a re-plan, metres."""
@@ -107,7 +107,7 @@ class SketchNavAgent:
     """The training-free sketch navigator (module docstring); one episode state per slot."""
 
     name = "sketchnav"
-    version = "1"
+    version = "2"
     privileged = False
     batch_size = 1
     """Nothing is shared between episodes, so the runner plays it one slot per instance."""

@@ -56,7 +56,7 @@ class BeliefConfig:
     """Independent points the map's evidence is worth (the mean log-likelihood is multiplied by it)."""
     jitter: tuple[float, float, float, float] = (0.02, 0.01, 0.005, math.radians(0.7))
     """Standard deviations of the jitter after resampling: log k, a, s, delta."""
-    max_points: int = 1500
+    max_points: int = 1000
     """Obstacle and free points each sampled from the map per update, at most."""
     rotation_grid_degrees: float = 5.0
     """Without a heading, the first update scores a grid of rotations this far apart ..."""
