@@ -16,7 +16,9 @@ table (min IoU and the ratio's range per way) goes to stdout, the rows to ``--ou
 
 ``--dataset-episodes N`` then imports one model per seed, each made another way (all but ``slab``, in turn), with
 ``skena-bench scenes import``, builds a dataset on them with ``dataset build --scene-dir`` (N val episodes a split)
-and plays the oracle on every val split (target: it solves at least 95 %).
+and plays the oracle on every val split (target: it solves at least 95 %). ``--agents oracle sketchnav`` plays
+those agents instead (the JSON's ``agents`` holds each one's SR per split; ``oracle`` keeps the oracle's), and
+``--dataset-only`` skips the IoU rows.
 """
 
 from __future__ import annotations
@@ -59,13 +61,14 @@ def export(scene, way: str, folder: Path) -> tuple[Path, ImportOptions]:
     return folder / f"{way}.obj", ImportOptions(up="z")
 
 
-def oracle_on_imports(seeds: list[int], episodes: int) -> dict:
-    """Import a model per seed (ways in turn), build a dataset on them, play the oracle on each val split: its SR."""
+def oracle_on_imports(seeds: list[int], episodes: int, agents: tuple[str, ...] = ("oracle",)) -> dict:
+    """Import a model per seed (ways in turn), build a dataset on them, play ``agents`` on each val split: their SR
+    (the oracle's under ``sr``, every agent's under ``agents``)."""
     from skena_bench.cli import main as cli
     from skena_bench.dataset.splits import VAL_SPLITS
 
     ways = [w for w in WAYS if w != "slab"]
-    out: dict = {"models": {}, "sr": {}}
+    out: dict = {"models": {}, "sr": {}, "agents": {a: {} for a in agents}}
     with tempfile.TemporaryDirectory() as tmp:
         models = Path(tmp) / "models"
         models.mkdir()
@@ -81,12 +84,15 @@ def oracle_on_imports(seeds: list[int], episodes: int) -> dict:
         data = Path(tmp) / "data"
         assert cli(["dataset", "build", "--scene-dir", str(Path(tmp) / "scenes"), "--out", str(data),
                     "--val-episodes", str(episodes)]) == 0  # fmt: skip
-        for split in VAL_SPLITS:
-            result = Path(tmp) / f"oracle_{split}.json"
-            assert cli(["eval", "--agent", "oracle", "--split", split, "--data", str(data), "--out", str(result),
-                        "--quiet"]) == 0  # fmt: skip
-            out["sr"][split] = json.loads(result.read_text())["aggregates"]["success"]["mean"]
-    print("oracle SR on the imported dataset:", out["sr"], flush=True)
+        for agent in agents:
+            for split in VAL_SPLITS:
+                result = Path(tmp) / f"{agent}_{split}.json"
+                assert cli(["eval", "--agent", agent, "--split", split, "--data", str(data), "--out", str(result),
+                            "--quiet"]) == 0  # fmt: skip
+                out["agents"][agent][split] = json.loads(result.read_text())["aggregates"]["success"]["mean"]
+                if agent == "oracle":
+                    out["sr"][split] = out["agents"][agent][split]
+            print(f"{agent} SR on the imported dataset:", out["agents"][agent], flush=True)
     return out
 
 
@@ -95,10 +101,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=list(range(8)))
     parser.add_argument("--out", default=str(ROOT / "docs" / "mesh_import.json"))
     parser.add_argument("--dataset-episodes", type=int, default=0, help="build and play the oracle (see above)")
+    parser.add_argument("--agents", nargs="+", default=["oracle"], help="agents played on that dataset")
+    parser.add_argument("--dataset-only", action="store_true", help="skip the IoU rows")
     args = parser.parse_args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
-        for seed in args.seeds:
+        for seed in [] if args.dataset_only else args.seeds:
             scene = generate_apartment(seed)
             truth = navigability_grid(scene)
             for way in WAYS:
@@ -118,12 +126,12 @@ def main(argv: list[str] | None = None) -> int:
                 print(json.dumps(rows[-1]), flush=True)
     print(f"\n{len(args.seeds)} apartments (seeds {args.seeds}); targets IoU >= 0.98, ratio 0.9-1.1")
     print(f"{'way':<12} {'min IoU':>8} {'ratio min':>9} {'ratio max':>9} {'s/import':>8}")
-    for way in WAYS:
+    for way in WAYS if rows else []:
         mine = [r for r in rows if r["way"] == way]
         ratios = [r["ratio"] for r in mine]
         print(f"{way:<12} {min(r['iou'] for r in mine):>8.4f} {min(ratios):>9.3f} {max(ratios):>9.3f} "
               f"{np.mean([r['seconds'] for r in mine]):>8.2f}")  # fmt: skip
-    oracle = oracle_on_imports(args.seeds, args.dataset_episodes) if args.dataset_episodes else None
+    oracle = oracle_on_imports(args.seeds, args.dataset_episodes, tuple(args.agents)) if args.dataset_episodes else None
     command = "python benchmarks/bench_mesh_import.py " + " ".join(sys.argv[1:] if argv is None else argv)
     Path(args.out).write_text(json.dumps({"command": command.strip(),
                                           "rows": rows, "oracle": oracle}, indent=1) + "\n")  # fmt: skip
