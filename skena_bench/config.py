@@ -15,7 +15,12 @@ from typing import Any
 
 from skena_bench.errors import InvalidArgument
 
-TASK_VERSION = "1"
+TASK_VERSION = "2"
+"""The default task: the paper's, whose sketch shows the start and goal markers only."""
+TASK_VERSIONS = ("1", "2")
+"""Every task this skena-bench runs. They differ only in the heading: task v1 draws a short arrow at the start
+marker and gives its angle as the observation ``sketch_heading``; task v2, the paper's formulation, gives neither,
+so the agent must align the sketch with what it sees."""
 
 
 @dataclass(frozen=True)
@@ -74,7 +79,8 @@ class CameraConfig:
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """SkeNa task v1: the agent, its actions, the episode rules and the sensors."""
+    """A SkeNa task (v2 by default, the paper's; v1 gives the start heading): the agent, its actions, the episode
+    rules and the sensors."""
 
     agent_radius: float = 0.18
     """Radius of the agent's cylinder body, metres."""
@@ -101,9 +107,12 @@ class TaskConfig:
     grid_cell: float = 0.05
     """Navigability grid cell size used for geodesics, metres."""
     version: str = TASK_VERSION
-    """Task version; results of different versions are never ranked together."""
+    """Task version (``TASK_VERSIONS``); results of different versions are never ranked together."""
 
     def __post_init__(self) -> None:
+        if self.version not in TASK_VERSIONS:
+            raise InvalidArgument(f"task version {self.version!r}; this skena-bench runs task " +
+                                  " and ".join(f"v{v}" for v in TASK_VERSIONS))  # fmt: skip
         if self.grid_cell > 0.05:
             raise InvalidArgument(f"grid_cell={self.grid_cell} m; SPEC requires cells of at most 0.05 m")
         if 360.0 % self.turn_degrees:
@@ -112,6 +121,11 @@ class TaskConfig:
             raise InvalidArgument("max_steps must be positive")
         if not 16 <= self.sketch_size <= 1024:
             raise InvalidArgument(f"sketch_size={self.sketch_size} must lie in 16..1024")
+
+    @property
+    def heading_given(self) -> bool:
+        """Whether the sketch shows the start heading and the observation holds ``sketch_heading`` (task v1)."""
+        return self.version == "1"
 
     @property
     def turns_per_revolution(self) -> int:

@@ -1,4 +1,5 @@
-"""The SkeNa gymnasium environment (SPEC sections 1-2), registered as ``skena/SkeNa-v1``.
+"""The SkeNa gymnasium environment (SPEC sections 1-2), registered as ``skena/SkeNa-v2`` (task v2, the paper's:
+markers only) and ``skena/SkeNa-v1`` (task v1: the start heading given).
 
 An env is made from an ``EnvSpec`` (``skena_bench.env_spec``: every setting, checked once) and plays the episodes its
 source hands it (``skena_bench.sources``: a val split, the train split, fresh episodes, given episodes, user
@@ -51,13 +52,14 @@ def observation_space(task: TaskConfig) -> spaces.Dict:
         "sketch": spaces.Box(0, 255, (task.sketch_size, task.sketch_size, 3), np.uint8),
         "sketch_start": spaces.Box(0.0, 1.0, (2,), np.float32),
         "sketch_goal": spaces.Box(0.0, 1.0, (2,), np.float32),
-        "sketch_heading": spaces.Box(-math.pi, math.pi, (1,), np.float32),
         "pose": spaces.Box(
             np.array([-POSE_LIMIT, -POSE_LIMIT, -math.pi], np.float32),
             np.array([POSE_LIMIT, POSE_LIMIT, math.pi], np.float32),
             dtype=np.float32,
         ),
     }
+    if task.heading_given:  # task v1 only
+        obs["sketch_heading"] = spaces.Box(-math.pi, math.pi, (1,), np.float32)
     if task.rgb:
         obs["rgb"] = spaces.Box(0, 255, (cam.image_height, cam.width, 3), np.uint8)
     return spaces.Dict(obs)
@@ -109,6 +111,12 @@ class SkeNaEnv(gym.Env):
         self.task = spec.task_config()
         self.reward_config: RewardConfig = spec.reward_config
         self.dataset = Dataset(spec.data) if spec.split is not None else None
+        if self.dataset is not None and not self.task.heading_given and self.dataset.manifest.task_version == "1":
+            raise InvalidArgument(
+                f"{self.dataset.version}'s sketches show the start heading: it is a task v1 dataset, and task "
+                f"v{self.task.version} shows the markers only; play it with task_version='1' (--task-version 1), or "
+                "a dataset made for task v2"
+            )
         self.source = source or episode_source(spec, self.dataset)
         self.sketch_permutation: np.ndarray | None = (
             self.source.permutation if isinstance(self.source, SketchShuffle) else None
@@ -170,7 +178,10 @@ class SkeNaEnv(gym.Env):
         self.train_sketch_replacements += handout.replaced
         self.world, self.renderer = self.worlds.pair(handout.scene)
         episode, self.scene = handout.episode, self.world.scene
-        self.episode, self.sketch_episode, self._sketch_obs = episode, handout.sketch_episode, handout.sketch
+        sketch = handout.sketch
+        if not self.task.heading_given:  # task v2: the agent is not told the heading
+            sketch = {k: v for k, v in sketch.items() if k != "sketch_heading"}
+        self.episode, self.sketch_episode, self._sketch_obs = episode, handout.sketch_episode, sketch
         t = self.task
         grid = self.scene.navigability(t.agent_radius, t.grid_cell, t.agent_height)
         self._field = self._geodesics.field(grid, episode.goal_position)

@@ -11,12 +11,13 @@ from __future__ import annotations
 
 import dataclasses
 import enum
+import functools
 import numbers
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from skena_bench.config import OdometryNoise, TaskConfig
+from skena_bench.config import TASK_VERSION, TASK_VERSIONS, OdometryNoise, TaskConfig
 from skena_bench.dataset.sampling import EpisodeConstraints
 from skena_bench.dataset.splits import VAL_SPLITS, Split
 from skena_bench.errors import InvalidArgument, did_you_mean
@@ -128,8 +129,11 @@ class EnvSpec:
     """Put the shortest-path expert's action for the current state in every step's info (``expert_action``)."""
     odometry_noise: OdometryNoise | None = setting(None, option=False)
     """Noise on the reported odometry (None: the task's, none)."""
+    task_version: Literal["1", "2"] | None = setting(None, identity=True)
+    """Task version: 2, the paper's (the sketch shows the start and goal markers only), or 1 (it also shows the
+    start heading, and the observation holds sketch_heading). Unset: the dataset's (a val or train split), else 2."""
     task: TaskConfig | None = setting(None, option=False)
-    """The task (None: ``TaskConfig()``); the settings above override its sensors."""
+    """The task (None: ``TaskConfig()``); the settings above override its sensors and version."""
     scene_seeds: tuple[int, ...] | None = setting(None, option=False)
     """Procedural scenes of fresh episodes (None: the 60 seen scenes)."""
     constraints: EpisodeConstraints | None = setting(None, option=False)
@@ -152,6 +156,13 @@ class EnvSpec:
             object.__setattr__(self, "resolution", tuple(self.resolution))
         if self.scene_seeds is not None:
             object.__setattr__(self, "scene_seeds", tuple(int(s) for s in self.scene_seeds))
+        if self.task_version is not None:
+            object.__setattr__(self, "task_version", str(self.task_version))
+            if self.task_version not in TASK_VERSIONS:
+                raise SettingError(
+                    f"task_version={self.task_version!r}; choose " + " or ".join(repr(v) for v in TASK_VERSIONS),
+                    f"--task-version {self.task_version}: choose " + " or ".join(TASK_VERSIONS),
+                )
         self._check_episodes()
         self._check_sensors()
 
@@ -233,9 +244,21 @@ class EnvSpec:
         which stands in)."""
         return self.renderer
 
+    def resolved_task_version(self) -> str:
+        """``task_version``, or when unset the dataset's own (a split's), else ``TASK_VERSION``."""
+        if self.task_version is not None:
+            return self.task_version
+        if self.task is not None:
+            return self.task.version
+        if self.split is not None:
+            return dataset_task_version(self.data)
+        return TASK_VERSION
+
     def task_config(self) -> TaskConfig:
-        """The task the env runs: ``task`` (default ``TaskConfig()``) with this spec's camera, sketch and odometry."""
+        """The task the env runs: ``task`` (default ``TaskConfig()``) with this spec's version, camera, sketch and
+        odometry."""
         base = self.task or TaskConfig()
+        base = dataclasses.replace(base, version=self.resolved_task_version())
         if self.resolution is not None:
             width, height = self.resolution if isinstance(self.resolution, tuple) else (self.resolution,) * 2
             base = base.with_resolution(int(width), int(height))
@@ -255,6 +278,29 @@ class EnvSpec:
         """The plain ``EnvSpec`` of this one (of a config derived from it), with ``changes``."""
         values = {f.name: getattr(self, f.name) for f in dataclasses.fields(EnvSpec)}
         return EnvSpec(**{**values, **changes})
+
+
+@functools.lru_cache(maxsize=16)
+def _manifest_task_version(path: str, mtime_ns: int) -> str:
+    import json
+
+    try:
+        return str(json.loads(Path(path).read_bytes())["task_version"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return TASK_VERSION  # an unreadable manifest is the dataset's own error to report, with its words
+
+
+def dataset_task_version(data: str | Path | None) -> str:
+    """The task version a dataset was made for (its manifest's ``task_version``: sor-procedural-v2's sketches show
+    the heading, so it is task v1's); ``TASK_VERSION`` where no manifest can be read."""
+    from skena_bench.dataset.store import EMBEDDED_ROOT, MANIFEST
+
+    path = (Path(data) if data is not None else EMBEDDED_ROOT) / MANIFEST
+    try:
+        mtime = path.stat().st_mtime_ns
+    except OSError:
+        return TASK_VERSION
+    return _manifest_task_version(str(path), mtime)
 
 
 def _pixels(value: Any, pair: bool = False) -> bool:

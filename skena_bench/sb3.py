@@ -48,7 +48,9 @@ with learning_stack("skena_bench.sb3"):
 
     from skena_bench.torch_layers import MIN_IMAGE_SIZE, small_cnn
 
-REQUIRED_KEYS = ("depth", "sketch", "sketch_start", "sketch_goal", "sketch_heading", "pose")
+REQUIRED_KEYS = ("depth", "sketch", "sketch_start", "sketch_goal", "pose")
+HEADING_KEY = "sketch_heading"
+"""Read when the space has it (task v1); task v2 gives no heading."""
 """The keys of SkeNaEnv's observation that the extractor reads; ``rgb`` is read when present."""
 POSE_SCALE = 10.0
 """Metres per unit of the pose's x and y as the network sees them (an apartment spans about ten metres)."""
@@ -60,7 +62,8 @@ class SkeNaExtractor(BaseFeaturesExtractor):
     - ``depth`` (divided by the space's maximum depth), with ``rgb`` stacked on as three more channels when present,
       resized to ``image_size`` square (averaging when larger, repeating pixels when smaller) through one small CNN;
     - ``sketch``, resized the same way, through another;
-    - a vector of the markers and the odometry: ``sketch_start``, ``sketch_goal``, sin and cos of ``sketch_heading``,
+    - a vector of the markers and the odometry: ``sketch_start``, ``sketch_goal``, sin and cos of ``sketch_heading``
+      (task v1 only),
       the pose's x and y over ``POSE_SCALE`` and sin and cos of its yaw, then any other key (from a user's wrapper)
       flattened.
 
@@ -85,8 +88,9 @@ class SkeNaExtractor(BaseFeaturesExtractor):
             raise ValueError(f"image_size={image_size}; the CNN needs at least {MIN_IMAGE_SIZE} pixels")
         space = observation_space.spaces
         self._view_keys = ("depth", "rgb") if "rgb" in space else ("depth",)
-        self._other_keys = tuple(k for k in space if k not in (*REQUIRED_KEYS, "rgb"))
-        vector_size = 2 + 2 + 2 + 4 + sum(spaces.flatdim(space[k]) for k in self._other_keys)
+        self._heading = HEADING_KEY in space
+        self._other_keys = tuple(k for k in space if k not in (*REQUIRED_KEYS, HEADING_KEY, "rgb"))
+        vector_size = 2 + 2 + 2 * self._heading + 4 + sum(spaces.flatdim(space[k]) for k in self._other_keys)
         super().__init__(observation_space, features_dim=2 * cnn_features + vector_size)
         self.image_size = image_size
         self._channels_first = {k: is_image_space_channels_first(space[k]) for k in (*self._view_keys, "sketch")}
@@ -115,13 +119,12 @@ class SkeNaExtractor(BaseFeaturesExtractor):
         if "rgb" in self._view_keys:
             view.append(self._image(observations, "rgb") * self._pixel_scale)
         sketch = self._image(observations, "sketch") * self._pixel_scale
-        heading = observations["sketch_heading"]
         pose = observations["pose"]
+        heading = observations[HEADING_KEY] if self._heading else None
         vector = [
             observations["sketch_start"],
             observations["sketch_goal"],
-            th.sin(heading),
-            th.cos(heading),
+            *((th.sin(heading), th.cos(heading)) if heading is not None else ()),
             pose[:, :2] / POSE_SCALE,
             th.sin(pose[:, 2:]),
             th.cos(pose[:, 2:]),

@@ -35,6 +35,7 @@ from skena_bench.errors import InvalidArgument
 from skena_bench.nav.geodesic import GeodesicCache
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.world import World
+from skena_bench.sketch.markers import MarkerStyle, draw_markers
 from skena_bench.sketch.pipeline import SketchConfig, SketchQualityError, draw_sketch
 from skena_bench.sketch.user import load_user_sketch
 
@@ -98,9 +99,16 @@ class SourceContext:
             return SketchStyle.LOW if rng.random() < 0.5 else SketchStyle.HIGH
         return SketchStyle(self.sketch_style)
 
+    def sketch_config(self, base: SketchConfig | None = None) -> SketchConfig:
+        """``base`` (default ``SketchConfig()``) at the task's sketch size, the heading arrow drawn when the task
+        gives the heading (v1) and not otherwise (v2)."""
+        base = base or SketchConfig()
+        markers = dataclasses.replace(base.markers, heading_arrow=self.task.heading_given)
+        return dataclasses.replace(base, size=self.task.sketch_size, markers=markers)
+
     def drawn_sketch(self, scene: Scene, episode: Episode, rng: np.random.Generator) -> dict[str, np.ndarray]:
         """The sketch pipeline's drawing of ``episode`` at the task's sketch size, in a style from ``rng``."""
-        sketch = draw_sketch(scene, episode, self.style(rng), config=SketchConfig(size=self.task.sketch_size))
+        sketch = draw_sketch(scene, episode, self.style(rng), config=self.sketch_config())
         return sketch_observation(sketch.image, sketch.start, sketch.goal, sketch.heading)
 
 
@@ -146,17 +154,26 @@ class ValSplit:
         self.cursor += 1
         episode = episodes[index]
         scene = self.dataset.scene(episode.scene_id)
-        return Handout(episode, scene, self.sketch_of(episode, context.task.sketch_size), episode, index=index)
+        return Handout(episode, scene, self.sketch_of(episode, context.task), episode, index=index)
 
     def image_of(self, episode: Episode) -> tuple[np.ndarray, Mapping[str, Any]]:
         """The sketch image shown for ``episode`` and the metadata holding its markers."""
         return self.view.sketch_image(episode), episode.info
 
-    def sketch_of(self, episode: Episode, size: int) -> dict[str, np.ndarray]:
-        """The sketch observation shown for ``episode``, at ``size`` pixels."""
+    def sketch_of(self, episode: Episode, task: TaskConfig) -> dict[str, np.ndarray]:
+        """The sketch observation shown for ``episode`` under ``task``, at its sketch size.
+
+        A dataset made for task v2 stores its sketches with the two markers only; task v1 played on it is shown the
+        start heading's arrow too, drawn over the stored image as the pipeline draws it (``draw_markers``).
+        """
         image, info = self.image_of(episode)
-        if image.shape[0] != size:
-            image = cv2.resize(image, (size, size), interpolation=cv2.INTER_AREA)
+        if task.heading_given and self.dataset.manifest.task_version != "1":
+            image = image.copy()
+            size = image.shape[0]
+            start, goal = np.asarray(info["sketch_start"]) * size, np.asarray(info["sketch_goal"]) * size
+            draw_markers(image, start, float(info["sketch_heading"]), goal, MarkerStyle(heading_arrow=True))
+        if image.shape[0] != task.sketch_size:
+            image = cv2.resize(image, (task.sketch_size,) * 2, interpolation=cv2.INTER_AREA)
         return sketch_observation(image, info["sketch_start"], info["sketch_goal"], info["sketch_heading"])
 
 
@@ -197,7 +214,7 @@ class TrainSplit:
         first = int(rng.integers(total)) if given is None else episode_index(given)
         style = context.style(rng)
         config = self.dataset.manifest.config
-        sketch_config = dataclasses.replace(config.sketch, size=context.task.sketch_size)
+        sketch_config = context.sketch_config(config.sketch)
         for k in range(total):
             index = (first + k * TRAIN_REPLACEMENT_STRIDE) % total
             episode = self.dataset.train_episode(index, context.world_of, context.geodesics)
@@ -288,7 +305,7 @@ class SketchShuffle:
         handout = self.inner.next_episode(rng, options, context)
         assert handout.index is not None
         partner = self.inner.episodes[int(self.permutation[handout.index])]
-        sketch = self.inner.sketch_of(partner, context.task.sketch_size)
+        sketch = self.inner.sketch_of(partner, context.task)
         return dataclasses.replace(handout, sketch=sketch, sketch_episode=partner)
 
 

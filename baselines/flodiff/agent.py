@@ -141,6 +141,8 @@ class FloDiffAgent:
     name = "flodiff"
     version = "2"
     privileged = False
+    task_versions = ("1",)
+    """Trained on task v1's observations: it reads ``sketch_heading``, which task v2 does not give."""
     replan_every = 4
     """Steps a plan is followed before the next one is sampled."""
     reach = 0.2

@@ -56,6 +56,8 @@ class SkeNavigatorAgent:
     name = "skenavigator"
     version = "1"
     privileged = False
+    task_versions = ("1",)
+    """Trained on task v1's observations: it reads ``sketch_heading``, which task v2 does not give."""
     variant = "full"
     greedy = False
     """Take the most likely action instead of sampling (sampling, seeded per episode, is what the results use)."""

@@ -107,6 +107,7 @@ def play_expert_episode(env: SkeNaEnv, index: int, seed: int) -> tuple[dict[str,
         "path_length": float(result["path_length"]),
     }
     sketch = env.sketch_observation
+    sketch.setdefault("sketch_heading", np.full(1, np.nan, dtype=np.float32))  # task v2 gives no heading
     sketch["sketch"] = np.ascontiguousarray(sketch["sketch"].transpose(2, 0, 1))  # stored as a network takes it
     return {**steps, **sketch}, record
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
-from skena_bench.config import TASK_VERSION
 from skena_bench.dataset.splits import Split
 from skena_bench.env_spec import EnvSpec
 from skena_bench.errors import InvalidArgument
@@ -78,7 +77,7 @@ class DemoConfig(EnvSpec):
             "sketch_size": self.sketch_size,
             "sketch_style": self.sketch_style,
             "depth_encoding": "uint16 millimetres",
-            "task_version": TASK_VERSION,
+            "task_version": self.resolved_task_version(),
             "dataset_hash": dataset_hash,
         }
         if self.rgb:

@@ -37,7 +37,7 @@ ARRAYS = {
     "sketch": "(E, 3, S, S) uint8: the episode's sketch (RGB, channels first as a network takes it)",
     "sketch_start": "(E, 2) float32: start marker in sketch coordinates (0..1)",
     "sketch_goal": "(E, 2) float32: goal marker in sketch coordinates (0..1)",
-    "sketch_heading": "(E, 1) float32: start heading on the sketch, radians",
+    "sketch_heading": "(E, 1) float32: start heading on the sketch, radians (NaN under task v2, which gives none)",
     "episode_index": "(E,) int64: the split index the episode was played for (its seed; see meta.json)",
     "offsets": "(E + 1,) int64: first transition of each episode, then N",
 }

@@ -36,6 +36,7 @@ import numpy as np
 from gymnasium import spaces
 
 from skena_bench.agents import AgentInfo, EpisodeStart, make_agent
+from skena_bench.config import TASK_VERSIONS
 from skena_bench.errors import RunError, UserError
 from skena_bench.eval.batching import Reply, batched, declared_batch, error_text
 
@@ -166,6 +167,7 @@ def _agent_main(conn, spec: str, checkpoint: str | None, parent: int, warmup) ->
             "sketch_size": getattr(agent, "sketch_size", None),
             "rgb": bool(getattr(agent, "rgb", False)),
             "batch_size": declared_batch(agent),
+            "task_versions": [str(v) for v in getattr(agent, "task_versions", TASK_VERSIONS)],
         }
         _warm_up(agent, player, warmup)
         conn.send(("ready", (info, wants)))

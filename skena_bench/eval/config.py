@@ -139,6 +139,14 @@ class EvalConfig(EnvSpec):
                     "leave the option out to use the agent's"
                 )
             sizes[name] = int(given or wanted or default)
+        plays = wants.get("task_versions")
+        if plays is not None and task.version not in plays:
+            versions = " and ".join(f"v{v}" for v in plays)
+            raise RunError(
+                f"the agent plays task {versions} only, and this run is task v{task.version}"
+                + (" (the sketch shows the markers only: no start heading)" if not task.heading_given else "")
+                + f"; give --task-version {plays[0]} or an agent made for task v{task.version}"
+            )
         wants_rgb = bool(wants.get("rgb", False))
         if self.rgb is False and wants_rgb:
             raise RunError("the agent reads the RGB camera; leave out the option that turned it off")

@@ -47,7 +47,7 @@ import numpy as np
 import pandas as pd
 
 from skena_bench.agents import IDENTITY_FIELDS, PROVENANCE_FIELDS, builtin_agents
-from skena_bench.config import TASK_VERSION, TaskConfig
+from skena_bench.config import TASK_VERSIONS, TaskConfig
 from skena_bench.core import Episode
 from skena_bench.dataset.splits import VAL_SPLITS
 from skena_bench.dataset.store import Dataset, DatasetError
@@ -249,7 +249,8 @@ def task_config(r: ResultsFile) -> TaskConfig:
     for name, value, kind in (("resolution", width, int), ("sketch_size", sketch_size, int), ("rgb", rgb, bool)):
         if not isinstance(value, kind) or (kind is int and isinstance(value, bool)):
             raise ValueError(f"its {name} is {_clip(repr(value))}")
-    return dataclasses.replace(TaskConfig(), sketch_size=sketch_size, rgb=rgb).with_resolution(width)
+    return dataclasses.replace(TaskConfig(version=r["task"]["version"]), sketch_size=sketch_size,
+                               rgb=rgb).with_resolution(width)  # fmt: skip
 
 
 def _first_difference(claimed: Any, truth: Any, where: str) -> str | None:
@@ -269,14 +270,15 @@ def _first_difference(claimed: Any, truth: Any, where: str) -> str | None:
 
 
 def task_problem(r: ResultsFile) -> str | None:
-    """Why the file's task config is not task v``TASK_VERSION``'s at its sensor sizes (``task_config``); None when
-    it is. Only for files of this task version (a config of another version cannot be rebuilt here)."""
+    """Why the file's task config is not its task version's at its sensor sizes (``task_config``); None when it
+    is. Only for files of a task version this skena-bench runs (``TASK_VERSIONS``; another cannot be rebuilt)."""
+    version = r["task"]["version"]
     try:
         truth = task_config(r).to_dict()
     except ValueError as exc:
-        return f"its task config cannot be task v{TASK_VERSION}: {_clip(exc, 120)}"
+        return f"its task config cannot be task v{version}: {_clip(exc, 120)}"
     found = _first_difference(r["task"]["config"], truth, "task.config")
-    return f"{found} (task v{TASK_VERSION} at its sizes)" if found else None
+    return f"{found} (task v{version} at its sizes)" if found else None
 
 
 @dataclass(frozen=True)
@@ -406,10 +408,11 @@ def verdict(r: ResultsFile, builtins: dict[str, bool], known: KnownDatasets) -> 
     if refused is None and r["agent"]["spec"] == HUMAN_SPEC:
         refused = human_problem(r)
     unverified = []
-    if refused is None and r["task"]["version"] == TASK_VERSION:
+    if refused is None and r["task"]["version"] in TASK_VERSIONS:
         refused = task_problem(r)
     elif refused is None:
-        unverified.append(f"task v{_clip(r['task']['version'], 20)}: this skena-bench can check task v{TASK_VERSION}")
+        checks = " and ".join(f"v{v}" for v in TASK_VERSIONS)
+        unverified.append(f"task v{_clip(r['task']['version'], 20)}: this skena-bench can check task {checks}")
     refused = refused or path_problem(r["episodes"])
     if refused:
         return REFUSED, refused
@@ -604,7 +607,7 @@ def _replay_command(r: ResultsFile, k: int, out: Path, data: str | None) -> list
     command = [sys.executable, "-m", "skena_bench.cli", "eval", "--agent", agent["spec"], "--split", r["split"],
                "--episodes", str(k), "--seed", str(run["seed"]), "--out", str(out), "--workers", "1", "--quiet",
                "--renderer", run.get("renderer", "tiny"), "--resolution", str(config.camera.width),
-               "--sketch-size", str(config.sketch_size)]  # fmt: skip
+               "--sketch-size", str(config.sketch_size), "--task-version", config.version]  # fmt: skip
     for key in ("step_timeout", "episode_timeout"):
         command += [f"--{key.replace('_', '-')}", str(run.get(key) or 0)]
     if config.rgb:

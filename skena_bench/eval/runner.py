@@ -20,6 +20,7 @@ import os
 import platform
 import stat
 import subprocess
+import sys
 import tempfile
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -221,10 +222,13 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
     view = dataset.split(config.split)
     selected, user_block = _selected_episodes(config, view)
     n = len(selected)
-    if dataset.manifest.task_version != TASK_VERSION:
-        raise RunError(
-            f"{dataset.version} was built for task v{dataset.manifest.task_version}, this is v{TASK_VERSION}"
-        )
+    task = config.task_config()
+    if dataset.manifest.task_version == "1" and not task.heading_given:
+        raise RunError(f"{dataset.version}'s sketches show the start heading (a task v1 dataset); task "
+                       f"v{task.version} shows the markers only: give --task-version 1")  # fmt: skip
+    if progress and config.task_version is None and task.version != TASK_VERSION:
+        print(f"note: {dataset.version} is a task v{task.version} dataset, so this run plays task v{task.version} "
+              f"(the default task, v{TASK_VERSION}, needs a dataset made for it)", file=sys.stderr)  # fmt: skip
     data_check = dataset.check_split(config.split)
     if data_check.modified and not config.allow_modified_data:
         listed = ", ".join(str(dataset.root / f) for f in data_check.modified[:3])
@@ -301,7 +305,7 @@ class _RunFacts:
         return ResultsFile(
             schema_version=SCHEMA_VERSION,
             benchmark=BenchmarkBlock(name="skena-bench", version=skena_bench.__version__),
-            task=TaskBlock(version=TASK_VERSION, config=config.task_config().to_dict()),
+            task=TaskBlock(version=config.task_config().version, config=config.task_config().to_dict()),
             dataset=DatasetBlock(
                 name=dataset.manifest.name,
                 version=dataset.version,
