@@ -21,7 +21,7 @@ EXAMPLES = {
     "(the committed board is rebuilt with --out leaderboard)",
     "ls agents": "example: skena-bench ls agents",
     "bench": "example: skena-bench bench --steps 300 --renderers tiny fast",
-    "dataset build": "example: skena-bench dataset build --out my-sor --scenes 71 --train-episodes 1000 --workers 2 "
+    "dataset build": "example: skena-bench dataset build --out my-sor --scenes 90 --train-episodes 1000 --workers 2 "
     "(on a Ray cluster: --backend ray --address auto)",
     "dataset stats": "example: skena-bench dataset stats --figure stats.png",
     "dataset verify": "example: skena-bench dataset verify --data my-sor --deep",
@@ -63,7 +63,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _dataset_build(args: argparse.Namespace) -> int:
     from skena_bench.dataset.build import SceneSkipped, build_dataset
     from skena_bench.dataset.generate import DatasetConfig
-    from skena_bench.dataset.store import DATASET_NAME, DATASET_VERSION
+    from skena_bench.dataset.manifest import DATASET_NAME
 
     extra = {"seed": args.seed, "val_episodes": args.val_episodes}
     if args.scene_dir:
@@ -71,11 +71,11 @@ def _dataset_build(args: argparse.Namespace) -> int:
 
         if args.scenes is not None:
             raise InvalidArgument("--scenes counts procedural scenes; with --scene-dir every imported scene is used")
-        config = DatasetConfig.imported(len(imported_scene_files(args.scene_dir)), **extra)
+        config = DatasetConfig.imported(len(imported_scene_files(args.scene_dir)), args.layout, **extra)
     elif args.scenes is not None:
-        config = DatasetConfig.with_scene_count(args.scenes, **extra)
+        config = DatasetConfig.with_scene_count(args.scenes, args.layout, **extra)
     else:
-        config = DatasetConfig(**extra)
+        config = DatasetConfig(**extra) if args.layout == "v3" else DatasetConfig.v2(**extra)
     with warnings.catch_warnings():  # a skipped scene is a note for the user, printed as the build skips it
         shown = warnings.showwarning
 
@@ -88,7 +88,7 @@ def _dataset_build(args: argparse.Namespace) -> int:
         warnings.simplefilter("always", SceneSkipped)
         warnings.showwarning = note
         manifest = build_dataset(
-            args.out or f"{DATASET_NAME}-v{DATASET_VERSION}",
+            args.out or f"{DATASET_NAME}-v{config.dataset_version}",
             config,
             materialise_train=args.train_episodes,
             workers=args.workers,
@@ -390,9 +390,13 @@ def build_parser() -> argparse.ArgumentParser:
     db = dsub.add_parser("build", help="build the dataset (val splits with sketches, optional train episodes)",
                          epilog=EXAMPLES["dataset build"])  # fmt: skip
     db.add_argument("--out", help="output directory (default: sor-procedural-v<dataset version>)")
-    db.add_argument("--scenes", type=int, help="total scenes, split 60:11 seen:unseen (default: 60 + 11)")
+    db.add_argument("--scenes", type=int, help="total scenes, split 2:1 seen:unseen (default: 60 + 30; --layout v2: "
+                    "60:11, 60 + 11)")  # fmt: skip
     db.add_argument("--scene-dir", help="build on the imported scenes of this folder (`skena-bench scenes import`) "
-                    "instead of procedural ones; all of them, split 60:11 by name")  # fmt: skip
+                    "instead of procedural ones; all of them, split 2:1 by name (--layout v2: 60:11)")  # fmt: skip
+    db.add_argument("--layout", choices=["v3", "v2"], default="v3",
+                    help="v3: val episodes drawn to the same d0 quotas in seen and unseen scenes (sor-procedural-v3); "
+                    "v2: v2's scenes and draws, to rebuild sor-procedural-v2 as it was")  # fmt: skip
     db.add_argument("--train-episodes", type=int, default=0, help="materialise this many train episodes")
     db.add_argument("--val-episodes", type=int, default=400, help="episodes per val split")
     db.add_argument("--seed", type=int, default=0, help="root seed of every episode draw")

@@ -17,6 +17,7 @@ from skena_bench.dataset.manifest import Manifest, dataset_hash
 from skena_bench.dataset.sampling import EpisodeConstraints
 from skena_bench.dataset.splits import SPLITS, VAL_SPLITS
 from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError
+from skena_bench.dataset.strata import D0Strata
 from skena_bench.env import SkeNaEnv
 from skena_bench.sketch.pipeline import SketchConfig
 
@@ -152,6 +153,7 @@ def test_on_demand_train_episodes_follow_the_full_build_config(tmp_path):
         constraints=EpisodeConstraints(min_geodesic=3.0, max_geodesic=9.0, min_rooms=3, min_ratio=1.2),
         sketch=SketchConfig(max_attempts=4),
         max_redraws=7,
+        d0_strata=D0Strata(edges=(3.0, 6.0, 9.0), weights=(1.0, 2.0)),
     )
     stored = Dataset(build_dataset(tmp_path / "stored", config, materialise_train=4, progress=False).parent)
     on_demand = Dataset(build_dataset(tmp_path / "on-demand", config, progress=False).parent)
@@ -206,7 +208,7 @@ def test_embedded_scene_partition(embedded):
     unseen = set(scenes) - seen
     assert {e.scene_id for e in embedded.split("val_seen_low").episodes} <= seen
     assert {e.scene_id for e in embedded.split("val_unseen_low").episodes} <= unseen
-    assert embedded.manifest.config == DatasetConfig()
+    assert embedded.manifest.config == DatasetConfig.v2()
     train = [embedded.train_episode(i) for i in range(0, 600, 37)]
     assert {e.scene_id for e in train} <= seen
 

@@ -198,7 +198,7 @@ def test_a_dataset_builds_on_imported_scenes_and_the_oracle_solves_its_episodes(
     from tests.conftest import evaluate
 
     dataset = Dataset(imported_dataset)
-    assert dataset.version == "sor-imported-v2"
+    assert dataset.version == "sor-imported-v3"
     entries = dataset.manifest.scenes
     assert {e.group for e in entries.values()} == {"seen", "unseen"}
     assert all(e.file == f"scenes/{name}.json.gz" and e.file in dataset.manifest.files for name, e in entries.items())

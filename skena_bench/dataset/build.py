@@ -41,6 +41,7 @@ from skena_bench.dataset.manifest import (
 )
 from skena_bench.dataset.sampling import NoEpisodeFound, scene_feasibility
 from skena_bench.dataset.scene_sources import PROCEDURAL, ImportedScenes, SceneSource
+from skena_bench.dataset.strata import StratumUnfilled, ValSlot, val_slots
 from skena_bench.errors import InvalidArgument, RunInterrupted, UserError
 from skena_bench.scenes.procedural import GENERATOR_VERSION
 from skena_bench.scenes.types import Scene
@@ -53,11 +54,14 @@ def make_episode(
     index: int,
     counts: Counter | None = None,
     scene_of: Callable[[int], Scene] = PROCEDURAL.scene,
+    slot: ValSlot | None = None,
 ) -> tuple[Episode, dict[str, Sketch]]:
-    """Val episode ``index`` of ``group`` and its sketch in each style, redrawn while a sketch fails the checks."""
-    scene = scene_of(config.scene_seed(group, index))
+    """Val episode ``index`` of ``group`` and its sketch in each style, redrawn while a sketch fails the checks.
+
+    ``slot``: the episode's d0 bin and scenes when the config stratifies its val episodes (``config.d0_strata``;
+    ``group_slots`` gives every slot of a group); None for v2's layout."""
     counts = counts if counts is not None else Counter()
-    for episode in episode_draws(config, group, index, counts, scene_of=scene_of):
+    for scene, episode in episode_draws(config, group, index, counts, scene_of=scene_of, slot=slot):
         sketches = {}
         try:
             st = stages(scene, episode, config.sketch)
@@ -73,13 +77,13 @@ def make_episode(
 
 
 def _val_worker(
-    args: tuple[DatasetConfig, str, int, SceneSource],
-) -> tuple[int, dict[str, Any], dict[str, Any], Counter] | NoEpisodeFound:
-    config, group, index, scenes = args
+    args: tuple[DatasetConfig, str, int, SceneSource, ValSlot | None],
+) -> tuple[int, dict[str, Any], dict[str, Any], Counter] | NoEpisodeFound | StratumUnfilled:
+    config, group, index, scenes, slot = args
     counts: Counter = Counter()
     try:
-        episode, sketches = make_episode(config, group, index, counts, scenes.scene)
-    except NoEpisodeFound as exc:  # returned, not raised: the build skips the scene (``_results``)
+        episode, sketches = make_episode(config, group, index, counts, scenes.scene, slot)
+    except (NoEpisodeFound, StratumUnfilled) as exc:  # returned, not raised: the build skips the scene or stops
         return exc
     return index, episode.to_dict(), {k: _sketch_payload(v) for k, v in sketches.items()}, counts
 
@@ -147,12 +151,13 @@ def _ordered(tasks: list, worker, workers: int, desc: str, progress: bool, ray: 
 
 
 def _results(tasks: list, worker, workers: int, desc: str, progress: bool, ray: ModuleType | None) -> Iterator:
-    """``_ordered``'s results, raising the ``NoEpisodeFound`` a worker returned for a scene it found unusable (a
-    worker returns it rather than raising it, so that it reaches the build the same way from processes and Ray
-    tasks); the workers and the progress bar are stopped before it is raised."""
+    """``_ordered``'s results, raising the ``NoEpisodeFound`` a worker returned for a scene it found unusable, or
+    the ``StratumUnfilled`` for a d0 bin it could not fill (a worker returns them rather than raising them, so that
+    they reach the build the same way from processes and Ray tasks); the workers and the progress bar are stopped
+    before it is raised."""
     with closing(_ordered(tasks, worker, workers, desc, progress, ray)) as results:
         for result in results:
-            if isinstance(result, NoEpisodeFound):
+            if isinstance(result, (NoEpisodeFound, StratumUnfilled)):
                 raise result
             yield result
 
@@ -261,6 +266,8 @@ class _Plan:
     config: DatasetConfig
     skipped: dict[str, SkippedScene]
     names: dict[int, str]
+    reach: dict[int, float]
+    """Each scene's longest geodesic reach (``Feasibility.reach``): which d0 bins it can hold (``val_slots``)."""
     where: str
     """The scenes as the user gave them, for messages: ``--scene-dir DIR`` or ``the procedural scenes``."""
     imported: bool
@@ -305,7 +312,7 @@ def _usable_scenes(cfg: DatasetConfig, source: SceneSource, scene_dir: str | Pat
     here (a few fields each, on the grid the draws use); the plan that leaves out those that fail."""
     task = TaskConfig()
     imported = scene_dir is not None
-    plan = _Plan(cfg, {}, {}, f"--scene-dir {scene_dir}" if imported else "the procedural scenes", imported)
+    plan = _Plan(cfg, {}, {}, {}, f"--scene-dir {scene_dir}" if imported else "the procedural scenes", imported)
     numbers = [*cfg.seen_scenes, *cfg.unseen_scenes]
     failed: list[tuple[int, str]] = []
     for number in numbers:
@@ -313,6 +320,7 @@ def _usable_scenes(cfg: DatasetConfig, source: SceneSource, scene_dir: str | Pat
         plan.names[number] = scene.name
         grid = scene.navigability(task.agent_radius, task.grid_cell, task.agent_height)
         check = scene_feasibility(grid, cfg.constraints)
+        plan.reach[number] = check.reach
         if check.problem is not None:
             failed.append((number, check.problem))
     if failed:
@@ -481,7 +489,7 @@ def _build(
                 if group not in drawn or drawn[group].scenes != cfg.scene_seeds(group):
                     drawn[group] = (_draw_train(cfg, materialise_train, stored_scenes, workers, progress, ray)
                                     if group == "train" else
-                                    _draw_val(tmp, cfg, group, stored_scenes, workers, progress, ray))  # fmt: skip
+                                    _draw_val(tmp, plan, group, stored_scenes, workers, progress, ray))  # fmt: skip
             break
         except NoEpisodeFound as exc:
             number = next(n for n, name in plan.names.items() if name == exc.scene)
@@ -521,7 +529,7 @@ def _build(
     scenes = dict(_ordered(scene_tasks, _scene_worker, workers if ray else 1, "scenes", False, ray))
     manifest = Manifest(
         name=source.dataset_name,
-        version=DATASET_VERSION,
+        version=cfg.dataset_version,
         task_version=TASK_VERSION,
         scene_generator_version=GENERATOR_VERSION,
         sketch_pipeline_version=PIPELINE_VERSION,
@@ -537,9 +545,20 @@ def _build(
     (tmp / MANIFEST).write_bytes(manifest.to_bytes())
 
 
+def group_slots(
+    config: DatasetConfig, group: str, reach: dict[int, float], names: dict[int, str] | None = None
+) -> list[ValSlot | None]:
+    """The slot of each val episode of ``group`` (``strata.val_slots`` over the group's scenes, ``reach`` each
+    scene's ``Feasibility.reach``, ``names`` their names for messages); all None for v2's layout, which has none."""
+    if config.d0_strata is None:
+        return [None] * config.val_episodes
+    seeds = config.scene_seeds(group)
+    return list(val_slots(config.d0_strata, config.val_episodes, seeds, reach, group, names))
+
+
 def _draw_val(
     tmp: Path,
-    cfg: DatasetConfig,
+    plan: _Plan,
     group: str,
     scenes: SceneSource,
     workers: int,
@@ -547,11 +566,13 @@ def _draw_val(
     ray: ModuleType | None,
 ) -> _Drawn:
     """The val episode list ``group`` and its sketches (written into ``tmp``, over those of an earlier draw of it)."""
+    cfg = plan.config
+    slots = group_slots(cfg, group, plan.reach, plan.names)  # before any folder: a bin no scene reaches stops here
     for style in SketchStyle:
         folder = tmp / "sketches" / f"{group}_{style.value}"
         shutil.rmtree(folder, ignore_errors=True)  # drawn before from a scene since left out
         folder.mkdir(parents=True)
-    tasks = [(cfg, group, i, scenes) for i in range(cfg.val_episodes)]
+    tasks = [(cfg, group, i, scenes, slot) for i, slot in enumerate(slots)]
     records = []
     files: dict[str, str] = {}
     counts: Counter = Counter()

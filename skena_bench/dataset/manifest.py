@@ -2,7 +2,10 @@
 
 ``Manifest.from_bytes`` is the one place a ``manifest.json`` is parsed: every key must be present
 with the declared type, or a ``DatasetError`` names the key. ``Manifest.to_bytes`` is the one place
-it is written; a manifest read and written again is byte-identical to the file.
+it is written; a manifest read and written again is byte-identical to the file. A value None is
+never written, and a key left out reads as None where its type allows None: so a field added in
+a later version that is None in an earlier one's config (v3's ``DatasetConfig.d0_strata``) leaves
+the earlier manifests as they were, byte for byte.
 """
 
 from __future__ import annotations
@@ -22,7 +25,11 @@ from skena_bench.dataset.splits import SPLITS
 from skena_bench.errors import UserError
 
 DATASET_NAME = "sor-procedural"
-DATASET_VERSION = "2"
+DATASET_VERSION = "3"
+"""The dataset version a build makes by default (``DatasetConfig()``): v3, val episodes drawn to d0 quotas."""
+READABLE_VERSIONS: tuple[str, ...] = ("2", "3")
+"""The dataset versions this skena-bench reads and verifies: v2 (built by ``DatasetConfig.v2()``) and v3. A
+manifest's version is its config's layout (``DatasetConfig.dataset_version``)."""
 MANIFEST = "manifest.json"
 
 
@@ -87,7 +94,7 @@ class Manifest:
     name: str
     """Dataset name, e.g. ``sor-procedural``."""
     version: str
-    """Dataset format version; a reader refuses any other."""
+    """Dataset version, one of ``READABLE_VERSIONS`` (a reader refuses any other): the layout of its config."""
     task_version: str
     """The task version (``skena_bench.config.TASK_VERSION``) the episodes were made for."""
     scene_generator_version: int
@@ -122,15 +129,20 @@ class Manifest:
         if not isinstance(data, dict):
             raise DatasetError(f"{source} holds a {type(data).__name__}, not a manifest object")
         version = str(data.get("version"))
-        if version != DATASET_VERSION:  # checked first: another version may have other keys
+        if version not in READABLE_VERSIONS:  # checked first: another version may have other keys
             raise DatasetError(
-                f"{source} is dataset version {version}; this skena-bench reads version {DATASET_VERSION}. "
-                "Upgrade skena-bench or rebuild the dataset."
+                f"{source} is dataset version {version}; this skena-bench reads versions "
+                f"{' and '.join(READABLE_VERSIONS)}. Upgrade skena-bench or rebuild the dataset."
             )
         try:
             manifest = _decode(cls, data, "")
         except _KeyProblem as err:
             raise DatasetError(f"{source}: {err}; restore the manifest or rebuild the dataset") from None
+        if manifest.config.dataset_version != version:  # the version is the config's layout
+            problem = ("is missing (a version 3 config draws its val episodes to d0 strata)" if version == "3" else
+                       f"is there, and a version {version} config has no d0 strata")  # fmt: skip
+            raise DatasetError(f"{source}: key 'config.d0_strata' {problem}; restore the manifest or rebuild the "
+                               "dataset")  # fmt: skip
         unknown = sorted(set(manifest.splits) - set(SPLITS))
         if unknown:
             raise DatasetError(f"{source}: key 'splits.{unknown[0]}' is not a split; splits: {', '.join(SPLITS)}")
@@ -205,12 +217,19 @@ def _decode_dataclass(cls: type, value: Any, key: str) -> Any:
     for f in dataclasses.fields(cls):
         if f.name in value:
             kwargs[f.name] = _decode(hints[f.name], value[f.name], prefix + f.name)
-        elif f.default is not None:  # only fields that default to None may be left out
+        elif _admits_none(hints[f.name]):  # None is never written: a key left out is None
+            kwargs[f.name] = None
+        else:
             raise _KeyProblem(f"key {prefix + f.name!r} is missing")
     try:
         return cls(**kwargs)
     except (ValueError, TypeError) as err:
         raise _KeyProblem(f"key {key or 'the manifest'!r} is not a valid {cls.__name__}: {err}") from None
+
+
+def _admits_none(tp: Any) -> bool:
+    """Whether the type ``tp`` allows None (``X | None``)."""
+    return get_origin(tp) in (Union, types.UnionType) and type(None) in get_args(tp)
 
 
 def _expect(ok: bool, key: str, value: Any, what: str) -> None:
@@ -219,12 +238,12 @@ def _expect(ok: bool, key: str, value: Any, what: str) -> None:
 
 
 def _encode(value: Any) -> Any:
-    """The JSON form of a manifest value: dataclasses as objects (a None that is the default left out)."""
+    """The JSON form of a manifest value: dataclasses as objects (a field that is None left out)."""
     if dataclasses.is_dataclass(value):
         return {
             f.name: _encode(getattr(value, f.name))
             for f in dataclasses.fields(value)
-            if not (getattr(value, f.name) is None and f.default is None)
+            if getattr(value, f.name) is not None
         }
     if isinstance(value, dict):
         return {k: _encode(v) for k, v in value.items()}

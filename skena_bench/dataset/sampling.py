@@ -15,8 +15,12 @@ from skena_bench.scenes.types import Scene
 
 SEEN_SCENE_SEEDS: tuple[int, ...] = tuple(range(60))
 """Procedural scene seeds used for training and val_seen."""
-UNSEEN_SCENE_SEEDS: tuple[int, ...] = tuple(range(1_000_000, 1_000_011))
-"""Procedural scene seeds held out for val_unseen; never used for training."""
+UNSEEN_SCENE_SEEDS: tuple[int, ...] = tuple(range(1_000_000, 1_000_030))
+"""Procedural scene seeds held out for val_unseen; never used for training. 30 from v3 on (SPEC: at least 30), so
+400 unseen episodes come from 30 scenes, about 13 each, where v2's 11 gave 36 each and one scene's layout weighed on
+the unseen score three times as much."""
+V2_UNSEEN_SCENE_SEEDS: tuple[int, ...] = UNSEEN_SCENE_SEEDS[:11]
+"""The unseen scene seeds of SoR-procedural v2 (60:11, the paper's Matterport3D split)."""
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from skena_bench.core import Episode, sha256_file
 from skena_bench.dataset.generate import generate_episode, scene_episode_problems
 from skena_bench.dataset.manifest import (
     DATASET_NAME,
-    DATASET_VERSION,
     MANIFEST,
     DatasetError,
     Manifest,
@@ -34,7 +33,10 @@ from skena_bench.sim.world import World
 WORLDS_KEPT = 8
 """Collision worlds a Dataset keeps for generating train episodes on demand (most recently used scenes)."""
 
-EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{DATASET_VERSION}"
+EMBEDDED_VERSION = "2"
+"""The version of the dataset shipped inside the package (v2 until a v3 build is embedded: then ``3``, with
+``EMBEDDED_MANIFEST_SHA256``); any readable version may be the embedded one."""
+EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{EMBEDDED_VERSION}"
 EMBEDDED_MANIFEST_SHA256 = "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748"
 """sha256 of the embedded manifest: the one checksum the manifest cannot carry itself (rebuilds update it)."""
 
@@ -133,7 +135,7 @@ class Dataset:
 
     @property
     def version(self) -> str:
-        """The versioned dataset name, e.g. ``sor-procedural-v2``."""
+        """The versioned dataset name, e.g. ``sor-procedural-v3``."""
         return f"{self.manifest.name}-v{self.manifest.version}"
 
     @property
