@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import hashlib
+
 import numpy as np
 import pytest
 
 from skena_bench.sketch.strokes import FreehandStyle, Stroke, bezier_points, draw_strokes, plan_strokes
 
 STYLE = FreehandStyle()
+STEADY = {"repeat_probability": 0.0, "restart_probability": 0.0}
+"""A hand that never hesitates: each side exactly one stroke, for the tests that count strokes or place their ends."""
 
 
 def square(x0: float = 60, y0: float = 60, side: float = 80) -> np.ndarray:
@@ -71,7 +75,7 @@ def test_more_corners_give_more_strokes():
 
 
 def test_every_side_is_a_stroke_when_short():
-    style = FreehandStyle(max_segment_px=1000)
+    style = FreehandStyle(max_segment_px=1000, **STEADY)
     assert len(plan_strokes([square()], np.random.default_rng(0), style, 256, [True])) == 4
     assert len(plan_strokes([staircase()], np.random.default_rng(0), style, 256, [True])) == 12
     # the same square, open: three sides
@@ -79,7 +83,7 @@ def test_every_side_is_a_stroke_when_short():
 
 
 def test_nearly_collinear_segments_merge_sharp_turns_do_not():
-    style = FreehandStyle(max_segment_px=1000)
+    style = FreehandStyle(max_segment_px=1000, **STEADY)
 
     def bent(deg: float) -> np.ndarray:
         a = np.deg2rad(deg)
@@ -101,7 +105,7 @@ def test_gentle_bends_are_pen_lifts_not_corners():
     # a 40-gon turns 9 degrees per vertex: run ends there meet on the outline, with no overshoot
     t = np.linspace(0, 2 * np.pi, 40, endpoint=False)
     circle = np.stack([128 + 100 * np.cos(t), 128 + 100 * np.sin(t)], axis=1)
-    style = FreehandStyle(jitter_px=0.0)
+    style = FreehandStyle(jitter_px=0.0, **STEADY)
     strokes = plan_strokes([circle], np.random.default_rng(0), style, 256, [True])
     ends = np.concatenate([s.control_points[[0, 3]] for s in strokes])
     assert np.allclose(np.linalg.norm(ends - 128, axis=1), 100)
@@ -109,7 +113,7 @@ def test_gentle_bends_are_pen_lifts_not_corners():
 
 def test_long_segment_becomes_several_strokes():
     line = np.array([[10, 128], [246, 128]], dtype=float)
-    strokes = plan_strokes([line], np.random.default_rng(0), FreehandStyle(max_segment_px=80), 256)
+    strokes = plan_strokes([line], np.random.default_rng(0), FreehandStyle(max_segment_px=80, **STEADY), 256)
     assert len(strokes) == 3
     xs = sorted((min(s.control_points[[0, 3], 0]), max(s.control_points[[0, 3], 0])) for s in strokes)
     # together they still span the line, pen lifts leaving at most a small gap
@@ -134,8 +138,44 @@ def test_overshoot_is_bounded_and_happens(size: int):
     assert tol > beyond > 2 * scale  # corners cross, slightly
 
 
+def test_hesitant_strokes_go_over_a_line_twice_or_restart_it():
+    line = np.array([[40.0, 128.0], [200.0, 128.0]])
+    base = {"max_segment_px": 1000, "jitter_px": 0.0, "wobble": (0.0, 0.0)}
+    (steady,) = plan_strokes([line], np.random.default_rng(0), FreehandStyle(**base, **STEADY), 256)
+    again = plan_strokes(
+        [line], np.random.default_rng(0), FreehandStyle(**base, repeat_probability=1.0, restart_probability=0.0), 256
+    )
+    assert len(again) == 2
+    lo, hi = STYLE.repeat_offset_px
+    beside = np.abs(again[1].control_points[:, 1] - again[0].control_points[:, 1])
+    assert np.allclose(again[1].control_points[:, 0], again[0].control_points[:, 0])
+    assert np.all((beside >= lo - 1e-9) & (beside <= hi + 1e-9))
+    restarted = plan_strokes(
+        [line], np.random.default_rng(0), FreehandStyle(**base, repeat_probability=0.0, restart_probability=1.0), 256
+    )
+    assert len(restarted) == 2
+    first, second = (s.control_points for s in restarted)
+    # the first part stops partway, the second starts a little before the stop and ends where the line ends
+    span = sorted(steady.control_points[[0, 3], 0])
+    stop, resume = first[3, 0], second[0, 0]
+    assert span[0] + 0.25 * (span[1] - span[0]) < stop < span[1] - 0.25 * (span[1] - span[0])
+    assert 0 < abs(stop - resume) < 0.1 * (span[1] - span[0])
+    assert np.allclose(first[0], steady.control_points[0]) and np.allclose(second[3], steady.control_points[3])
+    assert 0.5 < abs(second[0, 1] - 128.0) < 2.5
+
+
+def test_a_steady_hand_draws_what_the_stroke_model_drew_before_hesitation():
+    """With no hesitation the generator is not drawn from for it: the strokes of commit b6f3ecf, byte for byte."""
+    polys, closed = rooms()
+    strokes = plan_strokes(polys, np.random.default_rng(7), FreehandStyle(**STEADY), 256, closed)
+    canvas = np.full((256, 256, 3), 255, dtype=np.uint8)
+    draw_strokes(canvas, strokes)
+    digest = hashlib.sha256(canvas.tobytes()).hexdigest()
+    assert (len(strokes), digest) == (9, "c90b5e59c1be754f64919d7386ec581f955f9faf7c7321b39bcd6d41fe309c39")
+
+
 def test_some_strokes_stop_short():
-    style = FreehandStyle(short_probability=1.0, jitter_px=0.0, max_segment_px=1000)
+    style = FreehandStyle(short_probability=1.0, jitter_px=0.0, max_segment_px=1000, **STEADY)
     for s in plan_strokes([square()], np.random.default_rng(0), style, 256, [True]):
         ends = s.control_points[[0, 3]]
         # both ends lie inside the square's box, short of the corners
@@ -186,7 +226,7 @@ def test_pen_is_dark_grey_with_jitter():
 
 
 def test_closed_is_inferred_from_a_repeated_first_point():
-    style = FreehandStyle(max_segment_px=1000)
+    style = FreehandStyle(max_segment_px=1000, **STEADY)
     loop = np.vstack([square(), square()[:1]])
     assert len(plan_strokes([loop], np.random.default_rng(0), style, 256)) == 4
     assert len(plan_strokes([square()], np.random.default_rng(0), style, 256)) == 3
@@ -242,5 +282,7 @@ def test_bad_stroke_and_style_rejected():
         Stroke(np.zeros((4, 2)), 0.0, 1.0, (0, 0, 0))
     with pytest.raises(ValueError, match="probability"):
         FreehandStyle(gap_probability=1.5)
+    with pytest.raises(ValueError, match="at most 1"):
+        FreehandStyle(repeat_probability=0.6, restart_probability=0.6)
     with pytest.raises(ValueError, match="canvas_size"):
         plan_strokes([square()], np.random.default_rng(0), STYLE, 0)

@@ -1,7 +1,8 @@
-"""The pipeline figure of one episode: occupancy, layout, route region, low and high sketches."""
+"""Figures of the sketch pipeline: one episode's stages side by side; several episodes in every style."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -9,7 +10,7 @@ import numpy as np
 from skena_bench.core import Episode, SketchStyle
 from skena_bench.plotting import pyplot, save_figure
 from skena_bench.scenes.types import Scene
-from skena_bench.sketch.pipeline import SketchConfig, draw_sketch, stages
+from skena_bench.sketch.pipeline import PIPELINE_VERSION, SketchConfig, draw_sketch, stages
 
 
 def pipeline_figure(scene: Scene, episode: Episode, out: str | Path, seed: int = 0, config: SketchConfig | None = None):
@@ -42,3 +43,30 @@ def pipeline_figure(scene: Scene, episode: Episode, out: str | Path, seed: int =
         ax.set_xticks([])
         ax.set_yticks([])
     return save_figure(fig, out, f"{episode.episode_id} in {scene.name}: d0 = {episode.geodesic_distance:.1f} m")
+
+
+def styles_figure(
+    cases: list[tuple[Scene, Episode]], out: str | Path, seed: int = 0, config: SketchConfig | None = None
+) -> Path:
+    """Write a PNG with each episode (a column) drawn low, high, and high with the discs only (task v2's markers);
+    returns the path."""
+    plt = pyplot()
+    cfg = config or SketchConfig()
+    discs = replace(cfg, markers=replace(cfg.markers, heading_arrow=False))
+    rows = (
+        ("low", SketchStyle.LOW, cfg),
+        ("high", SketchStyle.HIGH, cfg),
+        ("high, discs only", SketchStyle.HIGH, discs),
+    )
+    fig, axes = plt.subplots(len(rows), len(cases), figsize=(3 * len(cases), 3.2 * len(rows)), squeeze=False)
+    for col, (scene, episode) in enumerate(cases):
+        st = stages(scene, episode, cfg)
+        for row, (name, style, row_cfg) in enumerate(rows):
+            sketch = draw_sketch(scene, episode, style, seed, row_cfg, st)
+            ax = axes[row][col]
+            ax.imshow(sketch.image)
+            ax.set_title(f"{name}: {episode.episode_id}\n{sketch.strokes} {'vertices' if name == 'low' else 'strokes'}",
+                         fontsize=8)  # fmt: skip
+            ax.set_xticks([])
+            ax.set_yticks([])
+    return save_figure(fig, out, f"the same episodes in both styles (sketch pipeline v{PIPELINE_VERSION})")

@@ -22,6 +22,8 @@ class MarkerStyle:
     """Disc radius."""
     arrow: float = 0.075
     """Length of the start heading arrow."""
+    heading_arrow: bool = True
+    """Draw the start heading arrow (task v1); False draws the two discs only, as task v2 (the paper) shows them."""
 
 
 def marker_radius(size: int, style: MarkerStyle) -> int:
@@ -30,16 +32,18 @@ def marker_radius(size: int, style: MarkerStyle) -> int:
 
 
 def draw_markers(canvas: np.ndarray, start: np.ndarray, heading: float, goal: np.ndarray, style: MarkerStyle) -> None:
-    """A blue start disc with a short arrow along ``heading`` and a purple goal disc (pixel coordinates)."""
+    """A blue start disc (with a short arrow along ``heading`` when ``style.heading_arrow``) and a purple goal
+    disc (pixel coordinates)."""
     size = canvas.shape[0]
     r = marker_radius(size, style)
     s = (int(round(float(start[0]))), int(round(float(start[1]))))
-    length = style.arrow * size
-    tip = (
-        int(round(float(start[0]) + length * math.cos(heading))),
-        int(round(float(start[1]) - length * math.sin(heading))),
-    )
-    cv2.arrowedLine(canvas, s, tip, START_COLOR, max(1, r // 2), line_type=cv2.LINE_AA, tipLength=0.45)
+    if style.heading_arrow:
+        length = style.arrow * size
+        tip = (
+            int(round(float(start[0]) + length * math.cos(heading))),
+            int(round(float(start[1]) - length * math.sin(heading))),
+        )
+        cv2.arrowedLine(canvas, s, tip, START_COLOR, max(1, r // 2), line_type=cv2.LINE_AA, tipLength=0.45)
     cv2.circle(canvas, s, r, START_COLOR, -1, lineType=cv2.LINE_AA)
     g = (int(round(float(goal[0]))), int(round(float(goal[1]))))
     cv2.circle(canvas, g, r, GOAL_COLOR, -1, lineType=cv2.LINE_AA)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -12,17 +12,27 @@ import numpy as np
 from skena_bench.config import TaskConfig
 from skena_bench.core import Episode, SketchStyle
 from skena_bench.errors import UserError
-from skena_bench.scenes.types import Scene
+from skena_bench.scenes.types import Room, Scene
 from skena_bench.sketch.markers import MarkerStyle, draw_markers, marker_radius
 from skena_bench.sketch.occupancy import DenoiseConfig, OccupancyMap, denoise, occupancy_map
 from skena_bench.sketch.region import RouteRegion, route_region
 from skena_bench.sketch.route import passable_cells, route
 from skena_bench.sketch.strokes import FreehandStyle, draw_strokes, plan_strokes
-from skena_bench.sketch.styles import HighStyle, LowStyle, draw_low, free_polygons, wall_pieces
+from skena_bench.sketch.styles import (
+    HighStyle,
+    LowStyle,
+    draw_low,
+    drawn_rooms,
+    drawn_walls,
+    free_polygons,
+    high_walls,
+)
 from skena_bench.sketch.transform import CanvasTransform, Distortion, distorted, similarity
 
-PIPELINE_VERSION = 1
-"""Bump when the pipeline's output changes for the same inputs (datasets record it)."""
+PIPELINE_VERSION = 2
+"""Bump when the pipeline's output changes for the same inputs (datasets record it). 2: high sketches rescale
+each room on their own, close some doorways, merge collinear walls, leave small rooms out and hesitate now and
+then; low sketches are byte for byte those of version 1."""
 _TASK = TaskConfig()
 
 
@@ -64,11 +74,13 @@ class Sketch:
     """Start heading as drawn, radians counter-clockwise from the image +x as displayed."""
     style: SketchStyle
     room_ids: tuple[int, ...]
-    """Rooms shown (those the route crosses)."""
+    """Rooms the route crosses (a high sketch leaves the small ones among them out, ``HighStyle.min_room_area``)."""
     strokes: int
     """Pen strokes (high) or polygon edges (low) drawn."""
     attempts: int
     """1 when the first drawing passed every check."""
+    transform: CanvasTransform
+    """The world-to-canvas mapping it was drawn with, for figures, tests and measurements (no observation holds it)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -112,16 +124,17 @@ def episode_rng(episode_id: str, style: SketchStyle, seed: int, attempt: int) ->
     return np.random.default_rng([int.from_bytes(digest[:8], "little"), attempt, PIPELINE_VERSION])
 
 
-def _region_points(region: RouteRegion, episode: Episode) -> np.ndarray:
+def _region_points(rooms: tuple[Room, ...], episode: Episode) -> np.ndarray:
     return np.concatenate(
-        [np.asarray(r.polygon) for r in region.rooms] + [np.array([episode.start_position, episode.goal_position])]
+        [np.asarray(r.polygon) for r in rooms] + [np.array([episode.start_position, episode.goal_position])]
     )
 
 
 def _free_mask(polygons: list[np.ndarray], transform: CanvasTransform, size: int) -> np.ndarray:
-    """Canvas pixels inside the drawn floor (even-odd fill, so obstacle holes stay out)."""
+    """Canvas pixels inside the drawn floor (even-odd fill, so obstacle holes stay out), through the whole
+    mapping (a high sketch's rooms each at their own scale)."""
     mask = np.zeros((size, size), dtype=np.uint8)
-    cv2.fillPoly(mask, [np.round(transform(p) * 16).astype(np.int32) for p in polygons], 1, shift=4)
+    cv2.fillPoly(mask, [np.round(transform.curve(p, closed=True) * 16).astype(np.int32) for p in polygons], 1, shift=4)
     return mask.astype(bool)
 
 
@@ -167,11 +180,16 @@ def draw_sketch(
     cfg = config or SketchConfig()
     style = SketchStyle(style)
     st = stage_data or stages(scene, episode, cfg)
-    points = _region_points(st.region, episode)
     size = cfg.size
     problems = []
-    low_polygons = free_polygons(st.region, st.layout, cfg.low)
-    pieces = wall_pieces(st.region, st.layout, cfg.high) if style is SketchStyle.HIGH else []
+    if style is SketchStyle.LOW:
+        points = _region_points(st.region.rooms, episode)
+        low_polygons = free_polygons(st.region, st.layout, cfg.low)
+    else:
+        rooms = drawn_rooms(st.region, episode.start_position, episode.goal_position, cfg.high)
+        room_polygons = [np.asarray(r.polygon, dtype=np.float64) for r in rooms]
+        points = _region_points(rooms, episode)
+        walls = high_walls(rooms, st.layout, st.route, cfg.high)
     for attempt in range(cfg.max_attempts):
         rng = episode_rng(episode.episode_id, style, seed, attempt)
         canvas = np.full((size, size, 3), 255, dtype=np.uint8)
@@ -181,12 +199,13 @@ def draw_sketch(
             n_strokes = sum(len(p) for p in low_polygons)
             free = _free_mask(low_polygons, transform, size)
         else:
-            transform = distorted(st.region.bounds, points, size, rng, cfg.distortion)
-            polylines = [transform(p) for p in pieces]
-            planned = plan_strokes(polylines, rng, cfg.strokes, size)
+            transform = distorted(st.region.bounds, points, size, rng, cfg.distortion, rooms=room_polygons)
+            pieces = drawn_walls(walls, rng, cfg.high)
+            pen = replace(cfg.strokes, max_segment_px=cfg.high.stroke_length_px(len(pieces)))
+            planned = plan_strokes([transform.curve(p) for p in pieces], rng, pen, size)
             ink = draw_strokes(canvas, planned)
             n_strokes = len(planned)
-            free = _free_mask([np.asarray(r.polygon) for r in st.region.rooms], transform, size)
+            free = _free_mask(room_polygons, transform, size)
         start_px = transform(np.array([episode.start_position]))[0]
         goal_px = transform(np.array([episode.goal_position]))[0]
         heading = transform.heading(episode.start_position, episode.start_heading)
@@ -203,6 +222,7 @@ def draw_sketch(
                 room_ids=st.region.room_ids,
                 strokes=n_strokes,
                 attempts=attempt + 1,
+                transform=transform,
             )
         problems.append(problem)
     raise SketchQualityError(

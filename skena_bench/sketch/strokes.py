@@ -2,7 +2,8 @@
 
 ``plan_strokes`` turns wall outlines (pixel polylines) into the strokes a quick hand would draw: one
 cubic Bezier curve per corner-to-corner side (nearly straight runs merged, long runs split as if the
-pen were lifted), with wobble, overshoot or falling short at corners, small gaps and varying width.
+pen were lifted), with wobble, overshoot or falling short at corners, small gaps and varying width;
+now and then a stroke is gone over twice, or stopped and restarted, as a hesitant hand does.
 ``draw_strokes`` inks them onto a canvas. All randomness comes from the generator passed in.
 """
 
@@ -42,7 +43,8 @@ class FreehandStyle:
     width_px: tuple[float, float] = (1.0, 2.3)
     """Pen width range in pixels at a 256-px canvas (scaled with the canvas size)."""
     max_segment_px: float = 140.0
-    """Strokes longer than this (px at 256) are drawn as several Bezier curves, as when a person lifts the pen."""
+    """Strokes longer than this (px at 256) are drawn as several Bezier curves, as when a person lifts the pen (a
+    high sketch sets it from its layout's complexity, ``HighStyle.segment_px``)."""
     jitter_px: float = 1.2
     """Largest endpoint displacement in pixels at 256 px."""
     color_jitter: int = 14
@@ -65,16 +67,25 @@ class FreehandStyle:
     """Turns sharper than this (degrees) are corners a hand overshoots or stops short of; gentler ones lift the pen."""
     s_curve_probability: float = 0.3
     """Chance the two interior control points bend to opposite sides (an S-curve instead of a bow)."""
+    repeat_probability: float = 0.05
+    """Chance a stroke is drawn twice, the second time slightly beside the first (a hand going over a line)."""
+    restart_probability: float = 0.05
+    """Chance a stroke stops partway and is restarted from a little before the stop, slightly beside the line."""
+    repeat_offset_px: tuple[float, float] = (0.8, 2.2)
+    """How far beside the line a repeated or restarted stroke runs, pixels at 256 px."""
 
     def __post_init__(self) -> None:
-        for name in ("wobble", "overshoot", "width_px", "short_px", "gap_px", "overlap_px"):
+        for name in ("wobble", "overshoot", "width_px", "short_px", "gap_px", "overlap_px", "repeat_offset_px"):
             lo, hi = getattr(self, name)
             if not 0 <= lo <= hi:
                 raise ValueError(f"FreehandStyle.{name} must be a range 0 <= min <= max, got {(lo, hi)}")
-        for name in ("gap_probability", "short_probability", "s_curve_probability"):
+        for name in ("gap_probability", "short_probability", "s_curve_probability", "repeat_probability",
+                     "restart_probability"):  # fmt: skip
             p = getattr(self, name)
             if not 0 <= p <= 1:
                 raise ValueError(f"FreehandStyle.{name} must be a probability in [0, 1], got {p}")
+        if self.repeat_probability + self.restart_probability > 1:
+            raise ValueError("FreehandStyle.repeat_probability + restart_probability must be at most 1")
         if self.width_px[0] <= 0:
             raise ValueError(f"FreehandStyle.width_px must be positive, got {self.width_px}")
         if self.max_segment_px <= 0:
@@ -146,7 +157,7 @@ def plan_strokes(
         runs = _runs(pts, loop, math.radians(style.merge_angle_deg), math.radians(style.corner_angle_deg))
         for path, start_kind, end_kind in runs:
             for a, b, ka, kb in _pieces(path, start_kind, end_kind, rng, style, scale):
-                strokes.append(_make_stroke(a, b, ka, kb, rng, style, scale))
+                strokes.extend(_hesitate(_make_stroke(a, b, ka, kb, rng, style, scale), rng, style, scale))
     return strokes
 
 
@@ -326,6 +337,45 @@ def _make_stroke(
     w1 = _uniform(rng, style.width_px) * scale
     gray = min(max(style.ink_gray + int(rng.integers(-style.color_jitter, style.color_jitter + 1)), 0), 255)
     return Stroke(np.stack([a, c1, c2, b]), w0, w1, (gray, gray, gray))
+
+
+def _hesitate(stroke: Stroke, rng: np.random.Generator, style: FreehandStyle, scale: float) -> list[Stroke]:
+    """The stroke as drawn: once; twice, the second pass beside the first; or stopped and restarted."""
+    chance = style.repeat_probability + style.restart_probability
+    if chance <= 0:
+        return [stroke]
+    r = float(rng.random())
+    if r >= chance:
+        return [stroke]
+    cp = stroke.control_points
+    chord = cp[3] - cp[0]
+    length = math.hypot(chord[0], chord[1])
+    normal = np.array([-chord[1], chord[0]]) / length if length > _EPS else np.array([0.0, 1.0])
+    side = 1.0 if rng.random() < 0.5 else -1.0
+    shift = side * _uniform(rng, style.repeat_offset_px) * scale * normal
+    w0, w1 = stroke.width_start, stroke.width_end
+    if r < style.repeat_probability:
+        # the second pass is lighter: the pen barely touches on the way over
+        return [stroke, Stroke(cp + shift, 0.8 * w0, 0.8 * w1, stroke.color)]
+    stop = float(rng.uniform(0.3, 0.7))
+    resume = stop - float(rng.uniform(0.02, 0.08))
+    w_stop, w_resume = w0 + (w1 - w0) * stop, w0 + (w1 - w0) * resume
+    # the restart lands beside the line and drifts back onto it by the far end
+    second = _bezier_part(cp, resume, 1.0) + np.array([1.0, 0.6, 0.3, 0.0])[:, None] * shift
+    return [Stroke(_bezier_part(cp, 0.0, stop), w0, w_stop, stroke.color), Stroke(second, w_resume, w1, stroke.color)]
+
+
+def _bezier_part(cp: np.ndarray, t0: float, t1: float) -> np.ndarray:
+    """Control points (4, 2) of the part of a cubic Bezier curve between parameters t0 < t1 (de Casteljau)."""
+
+    def split(c: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray]:
+        a = c[:-1] + t * (c[1:] - c[:-1])
+        b = a[:-1] + t * (a[1:] - a[:-1])
+        d = b[0] + t * (b[1] - b[0])
+        return np.stack([c[0], a[0], b[0], d]), np.stack([d, b[1], a[2], c[3]])
+
+    head, _ = split(np.asarray(cp, dtype=np.float64), t1)
+    return split(head, t0 / t1)[1] if t0 > 0 else head
 
 
 def _width_profile(t: np.ndarray, w0: float, w1: float, taper: float) -> np.ndarray:
