@@ -1,4 +1,5 @@
-"""Draw the README's figures from real runs: `python docs/make_figures.py` (writes docs/*.png)."""
+"""Draw the README's figures from real runs: `python docs/make_figures.py [scenes] [episode] [sketches]` (writes
+docs/*.png; all three with no argument)."""
 
 from __future__ import annotations
 
@@ -76,26 +77,27 @@ def episode_figure(seed: int = 3) -> None:
     env.close()
 
 
-def sketches_figure(indices=(0, 1, 2, 3, 4, 5)) -> None:
-    from skena_bench.dataset.store import Dataset
+def sketches_figure(count: int = 6) -> None:
+    """One episode in each of the first ``count`` unseen procedural scenes, drawn now by the sketch pipeline: low,
+    high, and high with the discs only."""
+    from skena_bench.dataset.sampling import UNSEEN_SCENE_SEEDS, sample_episode
+    from skena_bench.scenes.procedural import cached_apartment
+    from skena_bench.sketch.figure import styles_figure
 
-    dataset = Dataset()
-    fig, axes = plt.subplots(2, len(indices), figsize=(3 * len(indices), 6.3))
-    for row, split in enumerate(("val_unseen_low", "val_unseen_high")):
-        view = dataset.split(split)
-        for ax, i in zip(axes[row], indices):
-            ep = view.episodes[i]
-            ax.imshow(view.sketch_image(ep))
-            ax.set_title(f"{split.rsplit('_', 1)[1]}: {ep.episode_id}", fontsize=8)
-            ax.set_xticks([])
-            ax.set_yticks([])
-    fig.suptitle("the same val_unseen episodes in both styles (shipped sketches)")
-    fig.tight_layout()
-    fig.savefig(OUT / "sketches.png", dpi=80)
-    plt.close(fig)
+    cases = []
+    for i, seed in enumerate(UNSEEN_SCENE_SEEDS[:count]):
+        scene = cached_apartment(seed)
+        episode = sample_episode(scene, scene.navigability(), np.random.default_rng([0, i]), f"figure-{i}")
+        cases.append((scene, episode))
+    styles_figure(cases, OUT / "sketches.png")
+
+
+FIGURES = {"scenes": scenes_figure, "episode": episode_figure, "sketches": sketches_figure}
+"""Name -> the function drawing docs/<name>.png."""
 
 
 if __name__ == "__main__":
-    scenes_figure()
-    episode_figure()
-    sketches_figure()
+    import sys
+
+    for name in sys.argv[1:] or FIGURES:
+        FIGURES[name]()
