@@ -134,6 +134,8 @@ class Manifest:
                 f"{source} is dataset version {version}; this skena-bench reads versions "
                 f"{' and '.join(READABLE_VERSIONS)}. Upgrade skena-bench or rebuild the dataset."
             )
+        if data.get("sketch_pipeline_version") == 1 and isinstance(data.get("config"), dict):
+            data["config"] = {**data["config"], "sketch": _sketch_record_of_v1(data["config"].get("sketch"))}
         try:
             manifest = _decode(cls, data, "")
         except _KeyProblem as err:
@@ -149,8 +151,35 @@ class Manifest:
         return manifest
 
     def to_bytes(self) -> bytes:
-        """The manifest file's bytes: sorted keys, one-space indent, a final newline."""
-        return (json.dumps(_encode(self), indent=1, sort_keys=True) + "\n").encode()
+        """The manifest file's bytes: sorted keys, one-space indent, a final newline. A pipeline-1 manifest is
+        written without the sketch keys pipeline 2 added (``SKETCH_KEYS_SINCE_V1``), as it was read."""
+        data = _encode(self)
+        if self.sketch_pipeline_version == 1:
+            sketch = data["config"]["sketch"]
+            for part, keys in SKETCH_KEYS_SINCE_V1.items():
+                for key in keys:
+                    sketch.get(part, {}).pop(key, None)
+        return (json.dumps(data, indent=1, sort_keys=True) + "\n").encode()
+
+
+SKETCH_KEYS_SINCE_V1: dict[str, dict[str, Any]] = {
+    "distortion": {"room_scale": [1.0, 1.0], "knot_merge": 0.3, "axis_tolerance_degrees": 5.0},
+    "high": {"min_room_area": 0.0, "door_closed": 0.0, "route_door_closed": 0.0, "max_door": 1.6, "route_probe": 0.1,
+             "merge_gap": 0.0, "merge_offset": 0.06, "merge_angle_degrees": 3.0, "segment_px": [140.0, 140.0],
+             "complexity": [8, 40]},
+    "markers": {"heading_arrow": True},
+    "strokes": {"repeat_probability": 0.0, "restart_probability": 0.0, "repeat_offset_px": [0.8, 2.2]},
+}  # fmt: skip
+"""The keys ``SketchConfig`` gained with sketch pipeline 2, with the values closest to what pipeline 1 drew (no
+per-room rescaling, no closed doorways, every room, v1's stroke length, no hesitation): a manifest of pipeline 1
+lacks them and reads as if it had these."""
+
+
+def _sketch_record_of_v1(sketch: Any) -> Any:
+    """A pipeline-1 manifest's ``config.sketch`` with the keys pipeline 2 added (present keys win)."""
+    if not isinstance(sketch, dict):
+        return sketch
+    return {**sketch, **{k: {**extra, **sketch.get(k, {})} for k, extra in SKETCH_KEYS_SINCE_V1.items()}}
 
 
 def dataset_hash(files: Mapping[str, str], scenes: Mapping[str, SceneEntry]) -> str:

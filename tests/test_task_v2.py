@@ -1,0 +1,88 @@
+"""Task v2, the paper's: the sketch shows the start and goal markers only and no heading is given; task v1 (the
+heading given) stays selectable, and a dataset made for one task is never silently played as the other."""
+
+from __future__ import annotations
+
+import gymnasium
+import numpy as np
+import pytest
+
+import skena_bench
+from skena_bench.config import TASK_VERSION, TaskConfig
+from skena_bench.env import SkeNaEnv
+from skena_bench.env_spec import EnvSpec, dataset_task_version
+from skena_bench.errors import InvalidArgument
+from skena_bench.sketch.markers import START_COLOR
+
+
+def start_colour_outside_disc(obs: dict) -> int:
+    """Pixels of the start marker's colour farther from its centre than its disc: the heading arrow's."""
+    image = obs["sketch"].astype(np.int32)
+    size = image.shape[0]
+    near = np.abs(image - np.array(START_COLOR)).sum(axis=2) < 60
+    yy, xx = np.mgrid[0:size, 0:size]
+    cx, cy = obs["sketch_start"] * size
+    outside = (xx - cx) ** 2 + (yy - cy) ** 2 > (0.022 * size + 2) ** 2
+    return int((near & outside).sum())
+
+
+def test_the_default_task_is_v2_and_an_unknown_version_is_refused():
+    assert TASK_VERSION == "2" and TaskConfig().version == "2" and not TaskConfig().heading_given
+    assert TaskConfig(version="1").heading_given
+    with pytest.raises(InvalidArgument, match="task version '3'"):
+        TaskConfig(version="3")
+    with pytest.raises(InvalidArgument, match="--task-version 7"):
+        EnvSpec(task_version="7").check_in_option_words(InvalidArgument)
+
+
+@pytest.mark.parametrize("version", ["1", "2"])
+def test_each_task_version_has_its_env_id_observation_and_drawing(version):
+    env = gymnasium.make(skena_bench.ENV_IDS[version], resolution=32, renderer="fast").unwrapped
+    obs, _ = env.reset(seed=3)
+    assert env.task.version == version
+    assert ("sketch_heading" in obs) == (version == "1")
+    assert set(obs) == set(env.observation_space.spaces)
+    arrow = start_colour_outside_disc(obs)
+    assert (arrow > 0) if version == "1" else (arrow == 0)
+    obs, *_ = env.step(1)
+    assert ("sketch_heading" in obs) == (version == "1")
+    env.close()
+
+
+def test_the_default_env_id_is_the_papers_task():
+    assert skena_bench.ENV_ID == "skena/SkeNa-v2"
+
+
+def test_a_task_v1_dataset_plays_task_v1_unless_told_otherwise_and_refuses_v2():
+    # the embedded sor-procedural-v2 draws the heading arrow on every sketch: a task v1 dataset
+    from skena_bench.dataset.store import Dataset
+
+    v1_data = [p for p in [None] if Dataset(p).manifest.task_version == "1"]
+    if not v1_data:
+        pytest.skip("the embedded dataset is made for task v2; the v1 refusal is tested on a v1 build")
+    assert dataset_task_version(None) == "1"
+    env = SkeNaEnv(split="val_seen_low", renderer="fast", resolution=32)
+    obs, _ = env.reset()
+    assert env.task.version == "1" and "sketch_heading" in obs
+    with pytest.raises(InvalidArgument, match="task v1 dataset.*--task-version 1"):
+        SkeNaEnv(split="val_seen_low", renderer="fast", resolution=32, task_version="2")
+
+
+def test_the_learned_agents_declare_task_v1_and_the_sb3_extractor_reads_either():
+    import torch
+    from skena_baselines.flodiff.agent import FloDiffAgent
+    from skena_baselines.sketchnav.agent import SketchNavAgent
+    from skena_baselines.skenavigator.agent import SkeNavigatorAgent
+
+    from skena_bench.env import observation_space
+    from skena_bench.sb3 import SkeNaExtractor
+
+    assert SkeNavigatorAgent.task_versions == FloDiffAgent.task_versions == ("1",)
+    assert not hasattr(SketchNavAgent, "task_versions")  # it plays both: it searches the rotation without one
+    sizes = {}
+    for version in ("1", "2"):
+        space = observation_space(TaskConfig(version=version).with_resolution(32))
+        extractor = SkeNaExtractor(space, image_size=32, cnn_features=8)
+        batch = {k: torch.as_tensor(np.stack([s.sample(), s.sample()])).float() for k, s in space.spaces.items()}
+        sizes[version] = extractor(batch).shape[1]
+    assert sizes["1"] == sizes["2"] + 2  # sin and cos of the heading
