@@ -202,7 +202,7 @@ def test_the_embedded_v2_dataset_still_loads_and_verifies():
 
 
 @pytest.mark.parametrize("group", ["val_seen", "val_unseen"])
-def test_the_v2_layout_draws_the_embedded_v2_episodes_and_sketches(group):
+def test_the_v2_layout_draws_the_embedded_v2_episodes_and_low_sketches(group):
     embedded = Dataset(V2_ROOT)
     config = DatasetConfig.v2()
     for index in range(3):
@@ -211,6 +211,8 @@ def test_the_v2_layout_draws_the_embedded_v2_episodes_and_sketches(group):
         stored = shipped.to_dict()
         assert {**episode.to_dict(), "info": {}} == {**stored, "split": group, "info": {}}
         for style, sketch in sketches.items():
+            if style != "low":  # sketch pipeline 2 draws high sketches its own way; v2's are shipped as drawn
+                continue
             rel = f"sketches/{group}_{style}/{index:05d}.png"
             assert hashlib.sha256(_sketch_payload(sketch)["png"]).hexdigest() == embedded.manifest.files[rel], rel
 

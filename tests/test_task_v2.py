@@ -31,8 +31,8 @@ def test_the_default_task_is_v2_and_an_unknown_version_is_refused():
     assert TaskConfig(version="1").heading_given
     with pytest.raises(InvalidArgument, match="task version '3'"):
         TaskConfig(version="3")
-    with pytest.raises(InvalidArgument, match="--task-version 7"):
-        EnvSpec(task_version="7").check_in_option_words(InvalidArgument)
+    with pytest.raises(InvalidArgument, match="task_version='7'; choose '1' or '2'"):
+        EnvSpec(task_version="7")
 
 
 @pytest.mark.parametrize("version", ["1", "2"])
@@ -71,8 +71,8 @@ def test_a_task_v1_dataset_plays_task_v1_unless_told_otherwise_and_refuses_v2():
 def test_the_learned_agents_declare_task_v1_and_the_sb3_extractor_reads_either():
     import torch
     from skena_baselines.flodiff.agent import FloDiffAgent
-    from skena_baselines.sketchnav.agent import SketchNavAgent
     from skena_baselines.skenavigator.agent import SkeNavigatorAgent
+    from skena_baselines.sketchnav.agent import SketchNavAgent
 
     from skena_bench.env import observation_space
     from skena_bench.sb3 import SkeNaExtractor
@@ -81,8 +81,8 @@ def test_the_learned_agents_declare_task_v1_and_the_sb3_extractor_reads_either()
     assert not hasattr(SketchNavAgent, "task_versions")  # it plays both: it searches the rotation without one
     sizes = {}
     for version in ("1", "2"):
-        space = observation_space(TaskConfig(version=version).with_resolution(32))
-        extractor = SkeNaExtractor(space, image_size=32, cnn_features=8)
+        space = observation_space(TaskConfig(version=version).with_resolution(40))
+        extractor = SkeNaExtractor(space, image_size=40, cnn_features=8)
         batch = {k: torch.as_tensor(np.stack([s.sample(), s.sample()])).float() for k, s in space.spaces.items()}
         sizes[version] = extractor(batch).shape[1]
     assert sizes["1"] == sizes["2"] + 2  # sin and cos of the heading

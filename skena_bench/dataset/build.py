@@ -26,7 +26,7 @@ import cv2
 from tqdm import tqdm
 
 from skena_bench.cluster import check_address, ordered_map, ray_session
-from skena_bench.config import TASK_VERSION, TaskConfig
+from skena_bench.config import TaskConfig
 from skena_bench.core import Episode, SketchStyle, sha256_file
 from skena_bench.dataset.generate import DatasetConfig, episode_draws, generate_episode
 from skena_bench.dataset.manifest import (
@@ -530,7 +530,7 @@ def _build(
     manifest = Manifest(
         name=source.dataset_name,
         version=cfg.dataset_version,
-        task_version=TASK_VERSION,
+        task_version=cfg.task_version,
         scene_generator_version=GENERATOR_VERSION,
         sketch_pipeline_version=PIPELINE_VERSION,
         config=cfg,

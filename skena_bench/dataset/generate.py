@@ -36,7 +36,8 @@ from skena_bench.nav.geodesic import GeodesicCache, GeodesicField
 from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.scenes.types import Scene
 from skena_bench.sim.world import World
-from skena_bench.sketch.pipeline import SketchConfig
+from skena_bench.sketch.markers import MarkerStyle
+from skena_bench.sketch.pipeline import SketchConfig, pipeline_1_config
 
 GROUP_CODES = {"val_seen": 1, "val_unseen": 2, "train": 3}
 """Each episode list draws from its own random stream."""
@@ -66,7 +67,7 @@ class DatasetConfig:
     """Size of the train split (generated on demand unless materialised)."""
     constraints: EpisodeConstraints = field(default_factory=EpisodeConstraints)
     """What makes a start-goal pair a valid episode (distances, rooms crossed, ratio)."""
-    sketch: SketchConfig = field(default_factory=SketchConfig)
+    sketch: SketchConfig = field(default_factory=lambda: SketchConfig(markers=MarkerStyle(heading_arrow=False)))
     """Every knob of the sketch pipeline the val sketches are drawn with."""
     max_redraws: int = 20
     """Episodes redrawn per index when sampling, solving or sketching fails, before the build stops."""
@@ -104,6 +105,12 @@ class DatasetConfig:
         return "v2" if self.d0_strata is None else "v3"
 
     @property
+    def task_version(self) -> str:
+        """The task version its val sketches are drawn for: 1 when they show the start heading's arrow (v2's
+        layout), else 2 (the paper's task: the markers only)."""
+        return "1" if self.sketch.markers.heading_arrow else "2"
+
+    @property
     def dataset_version(self) -> str:
         """The dataset version a build of this config is (its manifest's ``version``): ``3``, or ``2`` for v2's
         layout, so a v2 build is v2 as it always was."""
@@ -113,7 +120,7 @@ class DatasetConfig:
     def v2(cls, **kwargs: Any) -> DatasetConfig:
         """SoR-procedural v2's build config (the embedded v2 dataset's, with ``kwargs`` changed): 60 seen and 11
         unseen scenes (the paper's split), val episodes drawn scene by scene in turn with no d0 quotas."""
-        return cls(**{"unseen_scenes": V2_UNSEEN_SCENE_SEEDS, "d0_strata": None, **kwargs})
+        return cls(**{"unseen_scenes": V2_UNSEEN_SCENE_SEEDS, **_layout_fields("v2"), **kwargs})
 
     @classmethod
     def with_scene_count(cls, total: int, layout: Layout = "v3", **kwargs: Any) -> DatasetConfig:
@@ -160,8 +167,9 @@ def _unseen_count(total: int, layout: Layout) -> int:
 
 
 def _layout_fields(layout: Layout) -> dict[str, Any]:
-    """The config fields a ``layout`` sets beyond its scene split: v2 draws its val episodes with no d0 quotas."""
-    return {"d0_strata": None} if layout == "v2" else {}
+    """The config fields a ``layout`` sets beyond its scene split: v2 draws its val episodes with no d0 quotas and
+    its sketches as sketch pipeline 1 did (the start heading's arrow included: a task v1 dataset)."""
+    return {"d0_strata": None, "sketch": pipeline_1_config()} if layout == "v2" else {}
 
 
 def _whole(value: object, least: int) -> bool:

@@ -23,6 +23,7 @@ from typing import Any, Literal, Union, get_args, get_origin, get_type_hints
 from skena_bench.dataset.generate import DatasetConfig
 from skena_bench.dataset.splits import SPLITS
 from skena_bench.errors import UserError
+from skena_bench.sketch.pipeline import SKETCH_KEYS_SINCE_V1
 
 DATASET_NAME = "sor-procedural"
 DATASET_VERSION = "3"
@@ -160,19 +161,6 @@ class Manifest:
                 for key in keys:
                     sketch.get(part, {}).pop(key, None)
         return (json.dumps(data, indent=1, sort_keys=True) + "\n").encode()
-
-
-SKETCH_KEYS_SINCE_V1: dict[str, dict[str, Any]] = {
-    "distortion": {"room_scale": [1.0, 1.0], "knot_merge": 0.3, "axis_tolerance_degrees": 5.0},
-    "high": {"min_room_area": 0.0, "door_closed": 0.0, "route_door_closed": 0.0, "max_door": 1.6, "route_probe": 0.1,
-             "merge_gap": 0.0, "merge_offset": 0.06, "merge_angle_degrees": 3.0, "segment_px": [140.0, 140.0],
-             "complexity": [8, 40]},
-    "markers": {"heading_arrow": True},
-    "strokes": {"repeat_probability": 0.0, "restart_probability": 0.0, "repeat_offset_px": [0.8, 2.2]},
-}  # fmt: skip
-"""The keys ``SketchConfig`` gained with sketch pipeline 2, with the values closest to what pipeline 1 drew (no
-per-room rescaling, no closed doorways, every room, v1's stroke length, no hesitation): a manifest of pipeline 1
-lacks them and reads as if it had these."""
 
 
 def _sketch_record_of_v1(sketch: Any) -> Any:

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import cv2
 import numpy as np
@@ -58,6 +60,30 @@ class SketchConfig:
     """Regenerations allowed when a quality check fails, before the episode is dropped."""
     max_marker_ink: float = 0.35
     """A marker is buried when more than this fraction of its disc is covered by strokes."""
+
+
+SKETCH_KEYS_SINCE_V1: dict[str, dict[str, Any]] = {
+    "distortion": {"room_scale": [1.0, 1.0], "knot_merge": 0.3, "axis_tolerance_degrees": 5.0},
+    "high": {"min_room_area": 0.0, "door_closed": 0.0, "route_door_closed": 0.0, "max_door": 1.6, "route_probe": 0.1,
+             "merge_gap": 0.0, "merge_offset": 0.06, "merge_angle_degrees": 3.0, "segment_px": [140.0, 140.0],
+             "complexity": [8, 40]},
+    "markers": {"heading_arrow": True},
+    "strokes": {"repeat_probability": 0.0, "restart_probability": 0.0, "repeat_offset_px": [0.8, 2.2]},
+}  # fmt: skip
+"""The keys ``SketchConfig`` gained with sketch pipeline 2, with the values that draw what pipeline 1 drew (no
+per-room rescaling, no closed doorways, every room, v1's stroke length, no hesitation, the heading arrow): a
+manifest of pipeline 1 lacks them and reads as if it had these (``pipeline_1_config``)."""
+
+
+def pipeline_1_config(size: int = 256) -> SketchConfig:
+    """The ``SketchConfig`` of sketch pipeline 1 (sor-procedural-v2's sketches): the defaults, with every knob
+    pipeline 2 added set to what pipeline 1 drew (``SKETCH_KEYS_SINCE_V1``)."""
+    cfg = SketchConfig(size=size)
+    parts = {}
+    for part, values in SKETCH_KEYS_SINCE_V1.items():
+        fixed = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        parts[part] = dataclasses.replace(getattr(cfg, part), **fixed)
+    return dataclasses.replace(cfg, **parts)
 
 
 @dataclass(frozen=True, eq=False)
