@@ -29,7 +29,8 @@ def play(env: SkeNaEnv, agent: SketchNavAgent, obs: dict, seed: int = 0, edit=No
 
 @pytest.fixture(scope="module")
 def env():
-    e = SkeNaEnv(sketch_style="low", resolution=64)  # fresh episodes in procedural apartments, drawn faithfully
+    # fresh episodes in procedural apartments, drawn faithfully, the heading given (task v1; without it below)
+    e = SkeNaEnv(sketch_style="low", resolution=64, task_version="1")
     yield e
     e.close()
 
@@ -125,7 +126,7 @@ def test_a_scene_given_as_meshes_is_navigated_as_its_boxes_are(two_rooms):
     from skena_bench.scenes.meshes import mesh_scene
 
     meshes = mesh_scene(two_rooms)
-    env = SkeNaEnv(sketch_style="high", resolution=64)  # tiny renderer: PyBullet's own rays on the meshes
+    env = SkeNaEnv(sketch_style="low", resolution=64, task_version="1")  # tiny renderer: PyBullet rays on the meshes
     obs, _ = env.reset(seed=0, options={"episode": make_episode(meshes, (2.0, 2.0), 0.0, (8.0, 1.5)),
                                         "scene": meshes})  # fmt: skip
     info, _ = play(env, SketchNavAgent(), obs)
