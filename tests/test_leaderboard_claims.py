@@ -258,7 +258,7 @@ def test_a_schema_2_file_is_migrated_and_listed_unverified(tmp_path):
 def test_the_committed_results_pass_every_check():
     runs = runs_table([RESULTS])
     assert set(runs["status"]) <= {"ranked", "sketch-shuffle control", "partial"}
-    assert runs["used"].all() and (runs["status"] == "ranked").sum() == 28
+    assert runs["used"].all() and (runs["status"] == "ranked").sum() == 32  # 8 agents x 4 splits
     partial = runs[runs["status"] == "partial"]
     assert all(partial["sketch_shuffle"]) and set(partial["agent"]) == {"flodiff"}  # its 50-episode controls
 
