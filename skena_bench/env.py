@@ -8,6 +8,7 @@ sketches, the sketch shuffle); here are only the dynamics, the sensors, the rewa
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any
 
@@ -100,6 +101,11 @@ class SkeNaEnv(gym.Env):
         render_mode: str | None = None,
         **settings: Any,
     ):
+        if env_spec is not None and set(settings) == {"task_version"} and split is None:
+            # gymnasium.make("skena/SkeNa-vN", env_spec=...): the id's version, unless the spec names its own
+            version = settings.pop("task_version")
+            if env_spec.task_version is None:
+                env_spec = dataclasses.replace(env_spec, task_version=version)
         if env_spec is not None and (split is not None or settings):
             raise TypeError("give env_spec or the settings of an EnvSpec, not both")
         spec = env_spec or EnvSpec(split=split, **settings)

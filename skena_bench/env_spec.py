@@ -245,13 +245,13 @@ class EnvSpec:
         return self.renderer
 
     def resolved_task_version(self) -> str:
-        """``task_version``, or when unset the dataset's own (a split's), else ``TASK_VERSION``."""
+        """``task_version``, or when unset the dataset's own (a split's), else ``task``'s, else ``TASK_VERSION``."""
         if self.task_version is not None:
             return self.task_version
+        if self.split is not None:  # before ``task``: its version field cannot say "unset"
+            return dataset_task_version(self.data)
         if self.task is not None:
             return self.task.version
-        if self.split is not None:
-            return dataset_task_version(self.data)
         return TASK_VERSION
 
     def task_config(self) -> TaskConfig:

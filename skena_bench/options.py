@@ -87,6 +87,8 @@ def add_dataclass_options(
             options["type"], options["metavar"] = parse_bool, "{true,false}"
         elif typing.get_origin(kind) is typing.Literal:
             options["type"], options["choices"] = str, args
+        elif len(args) == 1 and typing.get_origin(args[0]) is typing.Literal:  # Literal[...] | None: one of them
+            options["type"], options["choices"] = str, typing.get_args(args[0])
         else:
             first = args[0] if args else kind
             is_enum = isinstance(first, type) and issubclass(first, enum.Enum)

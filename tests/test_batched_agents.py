@@ -43,8 +43,9 @@ def episodes(two_rooms, empty_room, thin_wall_room):
 
 def make_env(agent) -> SkeNaEnv:
     rgb = bool(getattr(agent, "rgb", False))  # the fast renderer draws depth only
+    version = getattr(agent, "task_versions", (None,))[0]  # the learned agents play task v1 (the heading given)
     return SkeNaEnv(renderer="tiny" if rgb else "fast", resolution=getattr(agent, "resolution", 64),
-                    sketch_size=getattr(agent, "sketch_size", 128), rgb=rgb)  # fmt: skip
+                    sketch_size=getattr(agent, "sketch_size", 128), rgb=rgb, task_version=version)  # fmt: skip
 
 
 def begin(env: SkeNaEnv, episodes, index: int) -> tuple[dict, EpisodeStart]:

@@ -72,9 +72,10 @@ def test_the_env_and_gymnasium_make_go_through_the_spec():
     spec = EnvSpec(renderer="fast", resolution=[48, 32], sketch_size=64, scene_seeds=[3])
     assert spec.resolution == (48, 32) and spec.scene_seeds == (3,)
     assert spec.task_config().camera.width == 48 and spec.task_config().sketch_size == 64
-    made = gym.make("skena/SkeNa-v1", env_spec=spec).unwrapped
-    keywords = SkeNaEnv(renderer="fast", resolution=(48, 32), sketch_size=64, scene_seeds=(3,))
-    assert made.env_spec == keywords.env_spec == spec and made.observation_space == keywords.observation_space
+    made = gym.make("skena/SkeNa-v2", env_spec=spec).unwrapped  # the id's task version fills the spec's unset one
+    keywords = SkeNaEnv(renderer="fast", resolution=(48, 32), sketch_size=64, scene_seeds=(3,), task_version="2")
+    assert made.env_spec == keywords.env_spec == dataclasses.replace(spec, task_version="2")
+    assert made.observation_space == keywords.observation_space
     a, _ = made.reset(seed=4)
     b, _ = keywords.reset(seed=4)
     assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
@@ -89,6 +90,7 @@ def test_eval_and_demo_configs_derive_from_the_spec_and_their_identity_from_its_
     assert set(config.identity()) == {
         "agent", "split", "episodes", "seed", "renderer", "resolution", "sketch_size", "rgb", "checkpoint", "data",
         "sketch_shuffle", "user_sketches", "step_timeout", "episode_timeout", "init_timeout", "allow_modified_data",
+        "task_version",
     }  # fmt: skip
     assert config.identity()["split"] == "val_seen_low" and type(config.identity()["split"]) is str
     resolved = config.for_agent({"sketch_size": 128, "rgb": False})

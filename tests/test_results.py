@@ -90,7 +90,7 @@ def results_file(records, dataset, *, name="alpha", spec=None, version="1", priv
     return {
         "schema_version": SCHEMA_VERSION,
         "benchmark": {"name": "skena-bench", "version": "0.1.0"},
-        "task": {"version": "1", "config": TaskConfig().with_resolution(32).to_dict()},
+        "task": {"version": "1", "config": TaskConfig(version="1").with_resolution(32).to_dict()},
         "dataset": dataset,
         "split": SPLIT,
         "agent": {

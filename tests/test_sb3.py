@@ -42,7 +42,7 @@ def copy_of(extractor: SkeNaExtractor, space: spaces.Dict, **kwargs) -> SkeNaExt
 
 @pytest.mark.parametrize("rgb", [False, True])
 def test_reads_each_key_as_sb3_hands_it_over(rgb):
-    env_space = SkeNaEnv(resolution=128, rgb=rgb).observation_space  # no world is built before reset
+    env_space = SkeNaEnv(resolution=128, rgb=rgb, task_version="1").observation_space  # no world before reset
     space = policy_space(env_space)
     extractor = SkeNaExtractor(space)
     obs = batch(env_space)
@@ -82,7 +82,7 @@ def test_policy_kwargs_merge_and_keep_the_image_scaling_in_one_place():
 
 def test_refuses_a_space_that_is_not_skenas():
     space = spaces.Dict({"depth": spaces.Box(0, 5, (32, 32, 1), np.float32)})
-    with pytest.raises(ValueError, match="lacks sketch, sketch_start, sketch_goal, sketch_heading, pose"):
+    with pytest.raises(ValueError, match="lacks sketch, sketch_start, sketch_goal, pose"):
         SkeNaExtractor(space)
     with pytest.raises(ValueError, match="image_size=32; the CNN needs at least 36 pixels"):
         SkeNaExtractor(SkeNaEnv().observation_space, image_size=32)

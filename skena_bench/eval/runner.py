@@ -226,9 +226,6 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
     if dataset.manifest.task_version == "1" and not task.heading_given:
         raise RunError(f"{dataset.version}'s sketches show the start heading (a task v1 dataset); task "
                        f"v{task.version} shows the markers only: give --task-version 1")  # fmt: skip
-    if progress and config.task_version is None and task.version != TASK_VERSION:
-        print(f"note: {dataset.version} is a task v{task.version} dataset, so this run plays task v{task.version} "
-              f"(the default task, v{TASK_VERSION}, needs a dataset made for it)", file=sys.stderr)  # fmt: skip
     data_check = dataset.check_split(config.split)
     if data_check.modified and not config.allow_modified_data:
         listed = ", ".join(str(dataset.root / f) for f in data_check.modified[:3])
@@ -240,6 +237,9 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             "to run anyway with results marked not comparable"
         )
     agent_info, config = _probe_agent(config)
+    if progress and config.task_version is None and task.version != TASK_VERSION:
+        print(f"note: {dataset.version} is a task v{task.version} dataset, so this run plays task v{task.version} "
+              f"(the default task, v{TASK_VERSION}, needs a dataset made for it)", file=sys.stderr)  # fmt: skip
     config = config.for_data(dataset)
     path = config.results_path()
     _check_output(path, config.overwrite)
