@@ -185,8 +185,9 @@ def test_an_agent_that_rewrites_the_sidecar_stops_the_run_and_loses_nothing(tmp_
                         f.write('{{"index": 7, "episode_id": "forged"}}\\n')
                 return 0 if self.n > 3 else 2
     """)  # fmt: skip
+    # one worker, so episodes 0 and 1 have ended when episode 2 scribbles (with two, episode 1 may still be playing)
     with pytest.raises(RunError, match="replaced or cut.*2 episodes it had finished were written back"):
-        evaluate(tmp_path, out.name, agent=path, episodes=4)
+        evaluate(tmp_path, out.name, agent=path, episodes=4, workers=1)
     lines = [json.loads(line) for line in side.read_text().splitlines()]
     assert "header" in lines[0] and [r["index"] for r in lines[1:]] == [0, 1]
 
