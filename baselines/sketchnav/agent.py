@@ -238,7 +238,7 @@ class SketchNavAgent:
         belief, sketch = ep.belief, ep.sketch
         assert belief is not None and sketch is not None
         matrix = belief.matrix()
-        ink = cv2.dilate(sketch.ink.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+        walls = sketch.walls
         size = sketch.size
 
         def sketch_wall(x: np.ndarray, y: np.ndarray) -> np.ndarray:
@@ -246,7 +246,7 @@ class SketchNavAgent:
             row = sketch.start[1] + matrix[1, 0] * x + matrix[1, 1] * y
             inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
             out = np.zeros(x.shape, dtype=bool)
-            out[inside] = ink[row[inside].astype(np.int64), col[inside].astype(np.int64)]
+            out[inside] = walls[row[inside].astype(np.int64), col[inside].astype(np.int64)]
             return out
 
         seen, explored = self._pooled(ep)

@@ -43,6 +43,8 @@ class SketchMap:
     """Side of the square sketch, pixels."""
     ink: np.ndarray
     """bool (S, S): wall strokes, markers excluded."""
+    walls: np.ndarray
+    """bool (S, S): the ink grown by one pixel, what the planner maps into the world as drawn walls."""
     distance: np.ndarray
     """float32 (S, S): pixels from each pixel to the nearest ink."""
     start: np.ndarray
@@ -95,5 +97,6 @@ def read_sketch(observation: dict[str, Any], config: InkConfig | None = None) ->
         if not math.isfinite(h):
             raise SketchUnreadable(f"sketch_heading={h}: give the start heading in radians, or leave it out")
         heading = h
-    return SketchMap(size=size, ink=ink, distance=distance.astype(np.float32), start=start, goal=goal,
+    walls = cv2.dilate(ink.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
+    return SketchMap(size=size, ink=ink, walls=walls, distance=distance.astype(np.float32), start=start, goal=goal,
                      heading=heading)  # fmt: skip
