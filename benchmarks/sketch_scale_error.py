@@ -13,6 +13,13 @@ pixels per metre across episodes, and of its ratio to the same episode's low ske
 crop's size, the same in both, drops out); the median and mean goal error and the fraction within 1 m; and the
 paired differences of the error between styles (a positive difference: the first style misleads more) with a 95 %
 bootstrap interval over episodes (10,000 resamples). About 40 s for 200 episodes on one core.
+
+    python benchmarks/sketch_scale_error.py --data sor-procedural-v3 [--out FILE]
+
+reads a built dataset's val splits instead (its stored markers and drawn headings, no drawing): K is the median
+over the dataset's low sketches, and for seen and unseen it prints each style's median error and share within
+1 m, then high minus low, paired by episode, with the scene bootstrap of the leaderboard
+(``skena_bench.eval.stats``): the goal error, and the share of episodes within 1 m. About 2 s.
 """
 
 from __future__ import annotations
@@ -27,7 +34,9 @@ import numpy as np
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, sample_episode
 from skena_bench.scenes.procedural import cached_apartment
 from skena_bench.sketch import SketchConfig, SketchQualityError, draw_sketch, stages
-from skena_bench.sketch.reading import goal_read_off, marker_pixels, true_goal
+from skena_bench.dataset.store import Dataset
+from skena_bench.eval.stats import scene_bootstrap
+from skena_bench.sketch.reading import goal_read_off, marker_pixels, markers_read_off, true_goal
 from skena_bench.sketch.transform import Distortion
 
 STYLES = {
@@ -50,7 +59,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=200, help="episodes drawn in every style")
     ap.add_argument("--seed", type=int, default=0, help="seed of the episode draws and of the bootstrap")
     ap.add_argument("--out", type=Path, help="write the table and the per-episode numbers as JSON here too")
+    ap.add_argument("--data", help="read this dataset's val splits (a directory, or an embedded one's name)")
     a = ap.parse_args(argv)
+    if a.data is not None:
+        return dataset_gaps(a.data, a.out)
     t0 = time.perf_counter()
     sketches: dict[str, list] = {name: [] for name in STYLES}
     episodes, failed = [], dict.fromkeys(STYLES, 0)
@@ -102,6 +114,52 @@ def main(argv: list[str] | None = None) -> int:
                   "per_episode_error_m": per_episode, "command": f"python benchmarks/sketch_scale_error.py "
                   f"--episodes {a.episodes} --seed {a.seed}"}  # fmt: skip
         a.out.write_text(json.dumps(report, indent=1))
+    return 0
+
+
+def dataset_gaps(data: str, out: Path | None) -> int:
+    """The constant-scale reader on a built dataset's val splits: per group, each style, then high minus low."""
+    dataset = Dataset(data)
+    split = {(group, style): dataset.split(f"val_{group}_{style}").episodes
+             for group in ("seen", "unseen") for style in ("low", "high")}  # fmt: skip
+
+    def markers(episode, style):
+        info = episode.info["sketches"][style] if "sketches" in episode.info else episode.info
+        return np.array(info["sketch_start"]), np.array(info["sketch_goal"]), float(info["sketch_heading"])
+
+    lows = [e for g in ("seen", "unseen") for e in split[g, "low"]]
+    k = float(np.median([np.linalg.norm(np.subtract(*markers(e, "low")[:2])) / e.euclidean_distance for e in lows]))
+    print(f"{dataset.version}: K = {k:.5f} canvas per metre (median over the low sketches); the reader is given "
+          "the drawn heading")
+    report = {"dataset": dataset.version, "dataset_hash": dataset.hash, "k_canvas_per_m": k, "groups": {},
+              "command": f"python benchmarks/sketch_scale_error.py --data {data}"}  # fmt: skip
+    for group in ("seen", "unseen"):
+        errors = {}
+        for style in ("low", "high"):
+            eps = split[group, style]
+            errors[style] = np.array([np.linalg.norm(markers_read_off(*markers(e, style), k) - true_goal(e))
+                                      for e in eps])  # fmt: skip
+        low_ids = [e.episode_id for e in split[group, "low"]]
+        if low_ids != [e.episode_id for e in split[group, "high"]]:
+            raise SystemExit(f"val_{group}_low and val_{group}_high do not hold the same episodes in the same order")
+        scenes = [e.scene_id for e in split[group, "low"]]
+        entry = {}
+        for style, e in errors.items():
+            entry[style] = {"median_error_m": float(np.median(e)), "mean_error_m": float(e.mean()),
+                            "within_1m": float((e <= 1.0).mean())}  # fmt: skip
+            print(f"val_{group}_{style:<5} median {np.median(e):.2f} m, mean {e.mean():.2f} m, "
+                  f"within 1 m {(e <= 1.0).mean():.1%}")  # fmt: skip
+        err = scene_bootstrap(errors["high"] - errors["low"], scenes)
+        hit = scene_bootstrap(100.0 * ((errors["low"] <= 1.0).astype(float) - (errors["high"] <= 1.0)), scenes)
+        for name, iv, unit in (("goal error, high minus low", err, "m"), ("within 1 m, low minus high", hit, "points")):
+            mark = "significant" if iv.excludes_zero else "not significant"
+            print(f"  {name}: {iv.mean:+.2f} {unit} [{iv.low:+.2f}, {iv.high:+.2f}] ({iv.episodes} episodes, "
+                  f"{iv.scenes} scenes; {mark})")  # fmt: skip
+        entry["error_high_minus_low_m"] = [err.mean, err.low, err.high]
+        entry["within_1m_low_minus_high_points"] = [hit.mean, hit.low, hit.high]
+        report["groups"][group] = entry
+    if out:
+        out.write_text(json.dumps(report, indent=1) + "\n")
     return 0
 
 

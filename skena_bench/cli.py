@@ -99,10 +99,10 @@ def _dataset_build(args: argparse.Namespace) -> int:
         )
     print(f"wrote {manifest}")
     from skena_bench.core import sha256_file
-    from skena_bench.dataset.store import EMBEDDED_ROOT
+    from skena_bench.dataset.store import EMBEDDED_DIR
 
-    if manifest.parent.resolve() == EMBEDDED_ROOT:
-        print(f"this is the embedded dataset: set EMBEDDED_MANIFEST_SHA256 in skena_bench/dataset/store.py to "
+    if manifest.parent.resolve().parent == EMBEDDED_DIR:
+        print(f"this is an embedded dataset: set its EMBEDDED_MANIFESTS_SHA256 in skena_bench/dataset/store.py to "
               f"{sha256_file(manifest)} so `dataset verify` accepts it")  # fmt: skip
     return _print_splits(manifest.parent)
 

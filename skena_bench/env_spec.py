@@ -293,9 +293,9 @@ def _manifest_task_version(path: str, mtime_ns: int) -> str:
 def dataset_task_version(data: str | Path | None) -> str:
     """The task version a dataset was made for (its manifest's ``task_version``: sor-procedural-v2's sketches show
     the heading, so it is task v1's); ``TASK_VERSION`` where no manifest can be read."""
-    from skena_bench.dataset.store import EMBEDDED_ROOT, MANIFEST
+    from skena_bench.dataset.store import MANIFEST, dataset_root
 
-    path = (Path(data) if data is not None else EMBEDDED_ROOT) / MANIFEST
+    path = dataset_root(data) / MANIFEST
     try:
         mtime = path.stat().st_mtime_ns
     except OSError:

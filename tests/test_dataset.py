@@ -321,5 +321,5 @@ def test_check_split_lists_a_deleted_sketch_and_a_bad_manifest(embedded, embedde
     manifest["dataset_hash"] = "0" * 64
     (embedded_copy / "manifest.json").write_text(json.dumps(manifest))
     assert Dataset(embedded_copy).check_split("val_seen_low").modified == ("manifest.json",)
-    monkeypatch.setattr(store, "EMBEDDED_MANIFEST_SHA256", "0" * 64)
+    monkeypatch.setitem(store.EMBEDDED_MANIFESTS_SHA256, store.EMBEDDED_VERSION, "0" * 64)
     assert embedded.check_split("val_seen_low").modified == ("manifest.json",)

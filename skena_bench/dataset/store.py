@@ -33,12 +33,52 @@ from skena_bench.sim.world import World
 WORLDS_KEPT = 8
 """Collision worlds a Dataset keeps for generating train episodes on demand (most recently used scenes)."""
 
-EMBEDDED_VERSION = "2"
-"""The version of the dataset shipped inside the package (v2 until a v3 build is embedded: then ``3``, with
-``EMBEDDED_MANIFEST_SHA256``); any readable version may be the embedded one."""
-EMBEDDED_ROOT = Path(__file__).resolve().parent.parent / "data" / f"{DATASET_NAME}-v{EMBEDDED_VERSION}"
-EMBEDDED_MANIFEST_SHA256 = "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748"
-"""sha256 of the embedded manifest: the one checksum the manifest cannot carry itself (rebuilds update it)."""
+EMBEDDED_VERSION = "3"
+"""The version of the default dataset shipped inside the package: sor-procedural-v3 (task v2, the paper's)."""
+EMBEDDED_DIR = Path(__file__).resolve().parent.parent / "data"
+EMBEDDED_MANIFESTS_SHA256 = {
+    "3": "89ee1bfaf9bd4778ca3923341db28f9104fe8365100fe695b01f5963da75ac22",
+    "2": "0bb84ecafb6f240f78cc6a4145f5e8dd0293792493341eace8739aa89395e748",
+}
+"""sha256 of each embedded dataset's manifest, by version: the one checksum a manifest cannot carry itself
+(rebuilds update it). v3 is the default; v2 stays for task v1's table (``--data sor-procedural-v2``)."""
+
+
+def embedded_root(version: str = EMBEDDED_VERSION) -> Path:
+    """The directory of the embedded dataset of ``version`` (``"3"`` or ``"2"``)."""
+    if version not in EMBEDDED_MANIFESTS_SHA256:
+        raise DatasetError(f"no embedded dataset version {version!r}; this release ships "
+                           f"{', '.join(embedded_names())}")  # fmt: skip
+    return EMBEDDED_DIR / f"{DATASET_NAME}-v{version}"
+
+
+def embedded_names() -> tuple[str, ...]:
+    """The names that reach the embedded datasets as ``--data`` (``sor-procedural-v3``, ``sor-procedural-v2``)."""
+    return tuple(f"{DATASET_NAME}-v{v}" for v in EMBEDDED_MANIFESTS_SHA256)
+
+
+EMBEDDED_ROOT = embedded_root()
+
+
+def dataset_root(data: str | Path | None) -> Path:
+    """Where ``--data`` points: None is the embedded default; the name of an embedded dataset
+    (``sor-procedural-v2``) is that one, unless a directory of that name is here; anything else is a path."""
+    if data is None:
+        return EMBEDDED_ROOT
+    path = Path(data)
+    name = str(data)
+    if name in embedded_names() and not (path / MANIFEST).is_file():
+        return embedded_root(name.rsplit("-v", 1)[1])
+    return path
+
+
+def _embedded_sha256(root: Path) -> str | None:
+    """The shipped manifest checksum when ``root`` is an embedded dataset's directory, else None."""
+    resolved = root.resolve()
+    for version, digest in EMBEDDED_MANIFESTS_SHA256.items():
+        if resolved == embedded_root(version):
+            return digest
+    return None
 
 
 MISSING = "missing"
@@ -116,10 +156,11 @@ class SplitView:
 
 
 class Dataset:
-    """A SoR-procedural dataset directory (the embedded default when ``root`` is None)."""
+    """A SoR-procedural dataset directory: the embedded default when ``root`` is None, an embedded one by name
+    (``"sor-procedural-v2"``), or a path."""
 
     def __init__(self, root: str | Path | None = None):
-        self.root = Path(root) if root is not None else EMBEDDED_ROOT
+        self.root = dataset_root(root)
         path = self.root / MANIFEST
         if not path.is_file():
             raise DatasetError(
@@ -249,7 +290,8 @@ class Dataset:
 
     def _manifest_problem(self) -> str | None:
         """Why the loaded manifest cannot be trusted, or None when it can."""
-        if self.root.resolve() == EMBEDDED_ROOT and self._manifest_sha256 != EMBEDDED_MANIFEST_SHA256:
+        shipped = _embedded_sha256(self.root)
+        if shipped is not None and self._manifest_sha256 != shipped:
             return f"checksum mismatch for {self.root / MANIFEST}: not the manifest this release ships"
         if dataset_hash(self.manifest.files, self.manifest.scenes) != self.hash:
             return f"{self.root / MANIFEST}: dataset_hash does not match its file list"

@@ -50,7 +50,8 @@ from skena_bench.agents import IDENTITY_FIELDS, PROVENANCE_FIELDS, builtin_agent
 from skena_bench.config import TASK_VERSIONS, TaskConfig
 from skena_bench.core import Episode
 from skena_bench.dataset.splits import VAL_SPLITS
-from skena_bench.dataset.store import Dataset, DatasetError
+from skena_bench.dataset.manifest import DATASET_NAME
+from skena_bench.dataset.store import EMBEDDED_VERSION, Dataset, DatasetError, embedded_names
 from skena_bench.errors import InvalidArgument
 from skena_bench.eval.schema import (
     AgentBlock,
@@ -304,14 +305,16 @@ class SplitFacts:
 
 
 class KnownDatasets:
-    """The datasets that are here to check claims against, by dataset hash: the embedded one and ``data_dirs``."""
+    """The datasets that are here to check claims against, by dataset hash: the embedded ones and ``data_dirs``."""
 
     def __init__(self, data_dirs: Iterable[str | Path] = ()):
         self._datasets: dict[str, Dataset] = {}
         self.data: dict[str, str | None] = {}
-        """The ``--data`` argument that reaches each dataset (None: the embedded one), by dataset hash."""
+        """The ``--data`` argument that reaches each dataset (None: the embedded default; an older embedded one
+        by its name, e.g. ``sor-procedural-v2``), by dataset hash."""
         self._facts: dict[tuple[str, str], SplitFacts | str] = {}
-        for root in [None, *data_dirs]:
+        default = f"{DATASET_NAME}-v{EMBEDDED_VERSION}"
+        for root in [None, *(name for name in embedded_names() if name != default), *data_dirs]:
             try:
                 dataset = Dataset(root)
             except DatasetError as exc:

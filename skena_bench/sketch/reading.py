@@ -22,9 +22,16 @@ def marker_pixels(sketch: Sketch) -> float:
 
 def goal_read_off(sketch: Sketch, px_per_metre: float) -> np.ndarray:
     """The goal as read off the sketch at ``px_per_metre``, in the drawn start frame (x forward, y left), metres."""
-    d = (sketch.goal - sketch.start).astype(np.float64) * sketch.image.shape[0]
+    side = sketch.image.shape[0]
+    return markers_read_off(sketch.start, sketch.goal, sketch.heading, px_per_metre / side)
+
+
+def markers_read_off(start: np.ndarray, goal: np.ndarray, heading: float, per_metre: float) -> np.ndarray:
+    """The goal read off markers at ``start`` and ``goal`` (fractions of the canvas, x right, y down) and the drawn
+    ``heading``, at ``per_metre`` canvas fractions per metre: in the start frame (x forward, y left), metres."""
+    d = np.subtract(goal, start).astype(np.float64)
     up = np.array([d[0], -d[1]])  # image rows grow downwards; the heading is counter-clockwise as displayed
-    return _rotated(up, -sketch.heading) / px_per_metre
+    return _rotated(up, -heading) / per_metre
 
 
 def true_goal(episode: Episode) -> np.ndarray:
