@@ -5,10 +5,10 @@
 
 An agent's identity on the leaderboard is its name, declared version and checkpoint sha256, not the bytes of its
 source file; ``tests/test_behaviour.py`` holds the shipped agents to that by replaying what this script recorded.
-Per agent (``CASES``: the agent and one val split, so that the eight agents cover the four splits), it picks
-``EPISODES`` episodes of its committed results file (``leaderboard/results/<agent>_<split>.json``) that took at most
+Per agent (``CASES``: the agent and one committed results file), it picks
+``EPISODES`` episodes of its committed results file (``leaderboard/results/...``, ``CASES``) that took at most
 ``MAX_STEPS`` actions (so the test stays quick; a success and a failure among them where the file has both),
-replays them with the run's seed, renderer and sizes (the file's run block) through the runner's ``play_episode``,
+replays them with the run's dataset (an embedded one, by name), task version, seed, renderer and sizes (the file's run block) through the runner's ``play_episode``,
 and writes ``tests/data/behaviour/<agent>.json``: the settings, and per episode its id, index, seed, the record's
 ``COMPARED`` fields and the actions (one digit an action: 0 STOP, 1 forward, 2 left, 3 right).
 
@@ -31,16 +31,18 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "leaderboard" / "results"
 FIXTURES = ROOT / "tests" / "data" / "behaviour"
 CASES = {
-    "random": "val_seen_high",
-    "oracle": "val_seen_low",
-    "skenavigator": "val_unseen_high",
-    "skenavigator-map": "val_unseen_low",
-    "skenavigator-depth": "val_seen_high",
-    "skenavigator-rgbd": "val_seen_low",
-    "flodiff": "val_unseen_low",
-    "sketchnav": "val_unseen_high",
+    "random": "v3/random_val_seen_high.json",
+    "oracle": "v3/oracle_val_seen_low.json",
+    "skenavigator": "skenavigator_val_unseen_high.json",
+    "skenavigator-map": "skenavigator-map_val_unseen_low.json",
+    "skenavigator-depth": "skenavigator-depth_val_seen_high.json",
+    "skenavigator-rgbd": "skenavigator-rgbd_val_seen_low.json",
+    "flodiff": "flodiff_val_unseen_low.json",
+    "sketchnav": "v3/sketchnav_val_unseen_high.json",
 }
-"""Each shipped agent and the val split whose committed results it replays."""
+"""Each shipped agent and the committed results file (under ``leaderboard/results``) it replays, so that the eight
+agents cover the four splits and both datasets: the learned agents' on sor-procedural-v2 (task v1, the data of
+their weights), the others' on sor-procedural-v3 (task v2)."""
 EPISODES = 5
 """Episodes replayed per agent."""
 MAX_STEPS = 120
@@ -49,15 +51,17 @@ COMPARED = ("steps", "success", "path_length", "dtg", "collisions", "called_stop
 """The record's fields a replay must reproduce (with the actions), numbers to 1e-9 relative."""
 
 
-def results_path(agent: str, split: str) -> Path:
-    """The committed results file of ``agent`` on ``split`` (the real run, not a sketch-shuffle control)."""
-    return RESULTS / f"{agent}_{split}.json"
+def results_path(agent: str) -> Path:
+    """The committed results file ``agent`` replays (a real run, not a sketch-shuffle control)."""
+    return RESULTS / CASES[agent]
 
 
 def settings_of(results: dict[str, Any]) -> dict[str, Any]:
     """The settings a results file's episodes were played with, as the fixture records them."""
     run, config = results["run"], results["task"]["config"]
     return {
+        "data": results["dataset"]["version"],
+        "task_version": results["task"]["version"],
         "split": results["split"],
         "seed": run["seed"],
         "renderer": run["renderer"],
@@ -104,7 +108,8 @@ def replay(agent: str, settings: dict[str, Any], indices: list[int], checkpoint:
     from skena_bench.env import SkeNaEnv
     from skena_bench.eval.episodes import play_episode
 
-    env = SkeNaEnv(split=settings["split"], renderer=settings["renderer"], resolution=settings["resolution"],
+    env = SkeNaEnv(split=settings["split"], data=settings["data"], task_version=settings["task_version"],
+                   renderer=settings["renderer"], resolution=settings["resolution"],
                    sketch_size=settings["sketch_size"], rgb=settings["rgb"])  # fmt: skip
     try:
         made, info = make_agent(agent, checkpoint)
@@ -163,7 +168,7 @@ def committed_difference(fixture: dict[str, Any]) -> str | None:
 
 def record(agent: str) -> dict[str, Any]:
     """The fixture of ``agent``: its committed episodes picked, replayed now."""
-    path = results_path(agent, CASES[agent])
+    path = results_path(agent)
     results = json.loads(path.read_text())
     settings = settings_of(results)
     episodes = replay(agent, settings, pick(results["episodes"]))

@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parents[1]
 FIXTURES = ROOT / "tests" / "data" / "behaviour"
 SHIPPED = sorted(name for name in builtin_agents() if name != HUMAN_SPEC)
 """The agents skena-bench ships (a person at a browser, ``human``, has no behaviour to replay)."""
-RESULTS = sorted((ROOT / "leaderboard" / "results").glob("*.json"))
+RESULTS = sorted((ROOT / "leaderboard" / "results").rglob("*.json"))
 
 _spec = importlib.util.spec_from_file_location("record_behaviour", ROOT / "benchmarks" / "record_behaviour.py")
 record_behaviour = importlib.util.module_from_spec(_spec)

@@ -20,8 +20,8 @@ def test_eval_prints_metrics_and_writes_json(tmp_path, capsys):
     data = json.loads(out.read_text())
     assert data["aggregates"]["episodes"] == 2 and len(data["episodes"]) == 2
     assert data["aggregates"]["success"]["mean"] == 100.0
-    assert data["task"]["config"]["forward_step"] == 0.25 and data["task"]["version"] == "1"
-    assert data["dataset"]["version"] == "sor-procedural-v2" and data["split"] == "val_unseen_high"
+    assert data["task"]["config"]["forward_step"] == 0.25 and data["task"]["version"] == "2"
+    assert data["dataset"]["version"] == "sor-procedural-v3" and data["split"] == "val_unseen_high"
 
 
 def bench_report() -> dict:

@@ -203,12 +203,12 @@ def test_embedded_dataset_verifies(embedded):
 def test_embedded_scene_partition(embedded):
     scenes = embedded.manifest.scenes
     assert sum(s.group == "seen" for s in scenes.values()) == 60
-    assert sum(s.group == "unseen" for s in scenes.values()) == 11
+    assert sum(s.group == "unseen" for s in scenes.values()) == 30
     seen = {k for k, s in scenes.items() if s.group == "seen"}
     unseen = set(scenes) - seen
     assert {e.scene_id for e in embedded.split("val_seen_low").episodes} <= seen
     assert {e.scene_id for e in embedded.split("val_unseen_low").episodes} <= unseen
-    assert embedded.manifest.config == DatasetConfig.v2()
+    assert embedded.manifest.config == DatasetConfig()
     train = [embedded.train_episode(i) for i in range(0, 600, 37)]
     assert {e.scene_id for e in train} <= seen
 

@@ -17,12 +17,12 @@ from skena_bench.dataset.build import _sketch_payload, build_dataset, make_episo
 from skena_bench.dataset.generate import DatasetConfig, episode_draws, generate_episode
 from skena_bench.dataset.manifest import DATASET_VERSION, MANIFEST, Manifest
 from skena_bench.dataset.stats import dataset_stats, format_stats
-from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError
+from skena_bench.dataset.store import EMBEDDED_ROOT, Dataset, DatasetError, embedded_root
 from skena_bench.dataset.strata import D0Strata, StratumUnfilled, ValSlot, val_slots
 from tests.test_build_unsatisfiable import good, scene_dir
 
-V2_ROOT = EMBEDDED_ROOT.parent / "sor-procedural-v2"
-"""The shipped v2 dataset (the embedded default until a v3 build replaces it as the default)."""
+V2_ROOT = embedded_root("2")
+"""The shipped v2 dataset (task v1's; the default is v3)."""
 STRATA = D0Strata(edges=(5, 7, 9, 12), weights=(1, 1, 1))
 """Three coarse bins every small apartment reaches: a tiny build's quotas are 2 / 2 / 2 for 6 episodes."""
 STRATIFIED = DatasetConfig(seen_scenes=(0, 1, 2), unseen_scenes=(1_000_000, 1_000_001), val_episodes=6,
@@ -240,3 +240,39 @@ def test_on_demand_train_episodes_are_the_same_in_v2_and_v3():
         episode = generate_episode(DatasetConfig(), "train", i)
         assert episode == generate_episode(DatasetConfig.v2(), "train", i)
         assert episode.to_dict() == embedded.train_episode(i).to_dict()
+
+
+@pytest.mark.parametrize("group", ["val_seen", "val_unseen"])
+def test_the_embedded_default_is_a_v3_build_of_the_default_config(group):
+    """sor-procedural-v3 ships as ``dataset build`` makes it: its config is ``DatasetConfig()``, and the sketch
+    pipeline redraws its first episodes' sketches in both styles byte for byte."""
+    from skena_bench.scenes.procedural import cached_apartment
+    from skena_bench.sketch import draw_sketch, stages
+
+    embedded = Dataset()
+    assert embedded.root == EMBEDDED_ROOT and embedded.version == "sor-procedural-v3"
+    config = embedded.manifest.config
+    assert config == DatasetConfig() and embedded.manifest.task_version == "2"
+    for index in range(2):
+        for style in ("low", "high"):
+            episode = embedded.split(f"{group}_{style}").episodes[index]
+            scene = cached_apartment(episode.scene_seed)
+            sketch = draw_sketch(scene, episode, style, config.seed, config.sketch, stages(scene, episode, config.sketch))
+            rel = f"sketches/{group}_{style}/{index:05d}.png"
+            assert hashlib.sha256(_sketch_payload(sketch)["png"]).hexdigest() == embedded.manifest.files[rel], rel
+
+
+def test_the_embedded_default_matches_seen_and_unseen():
+    """Issue 26's targets on the shipped data: at least 30 unseen scenes and 60 seen, 400 episodes a split, and
+    the two groups' d0 indistinguishable (two-sample KS p > 0.2)."""
+    from scipy.stats import ks_2samp
+
+    embedded = Dataset()
+    seen, unseen = (embedded.split(f"val_{g}_low").episodes for g in ("seen", "unseen"))
+    assert len(seen) == len(unseen) == 400
+    assert len({e.scene_id for e in seen}) >= 60 and len({e.scene_id for e in unseen}) >= 30
+    assert ks_2samp([e.geodesic_distance for e in seen], [e.geodesic_distance for e in unseen]).pvalue > 0.2
+    for g in ("seen", "unseen"):  # low and high are the same episodes, in the same order
+        low, high = (embedded.split(f"val_{g}_{s}").episodes for s in ("low", "high"))
+        fields = ("episode_id", "scene_id", "start_position", "start_heading", "goal_position", "geodesic_distance")
+        assert [[getattr(e, f) for f in fields] for e in low] == [[getattr(e, f) for f in fields] for e in high]

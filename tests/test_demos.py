@@ -154,8 +154,8 @@ def test_a_batch_of_some_arrays_and_the_per_episode_sketches_agree_with_the_full
     sketches = demos.episode_sketches()
     starts = full["step"] == 0
     assert len(sketches["sketch"]) == int(starts.sum()) == len(demos.episodes())
-    for key in ("sketch", "sketch_start", "sketch_goal", "sketch_heading"):
-        assert np.array_equal(sketches[key], full[key][starts])
+    for key in ("sketch", "sketch_start", "sketch_goal", "sketch_heading"):  # the heading NaN under task v2
+        assert np.array_equal(sketches[key], full[key][starts], equal_nan=True)
     with pytest.raises(KeyError, match="no array rgb"):
         demos.numpy_batch(idx[:2], keys=("rgb",))
 
@@ -170,8 +170,10 @@ def test_the_first_step_is_what_the_env_shows_at_reset(collected):
     assert np.abs(first["depth"][0, 0] - obs["depth"][..., 0]).max() <= 0.0005  # millimetres, rounded
     assert np.array_equal(first["sketch"][0], obs["sketch"].transpose(2, 0, 1))
     assert np.array_equal(first["goal"][0], info["goal"]) and np.array_equal(first["pose"][0], obs["pose"])
-    for key in ("sketch_start", "sketch_goal", "sketch_heading"):
+    for key in ("sketch_start", "sketch_goal"):
         assert np.array_equal(first[key][0], obs[key])
+    # the embedded default is task v2's: no heading is shown, and the demos store NaN for it
+    assert "sketch_heading" not in obs and np.isnan(first["sketch_heading"][0]).all()
 
 
 def test_labels_goal_in_the_start_frame_and_the_episode_records(collected):

@@ -1,6 +1,7 @@
 """The leaderboard's intervals (a bootstrap over scenes) and its paired comparisons, in the CSV, Markdown and HTML.
 
-Complete runs of the embedded val_unseen splits (400 episodes from 11 scenes) are made here from hand-made records
+Complete runs of the embedded sor-procedural-v2's val_unseen splits (400 episodes from 11 scenes: few scenes, so the
+scene bootstrap is much wider than a per-episode interval) are made here from hand-made records
 (``tests.test_results.played``), each agent's outcomes a rule of the episode: ``strong`` succeeds in 4 of 5
 episodes on the low sketches and 2 of 5 on the high ones, ``twin-a`` and ``twin-b`` hold the same records, ``scened``
 succeeds in every episode of two scenes and in no other, the oracle everywhere; ``strong`` also has a sketch-shuffle
@@ -21,13 +22,16 @@ from tests.test_results import embedded_block, played, results_file
 
 LOW, HIGH = "val_unseen_low", "val_unseen_high"
 SCENES_THAT_SUCCEED = {"proc-1000000", "proc-1000001"}
+DATA = "sor-procedural-v2"
+"""The embedded dataset of task v1's table, reached by its name."""
 
 
 def run(split: str, succeeds: Callable[[int, object], bool], name: str, shuffled: bool = False, **agent) -> dict:
-    """A complete run of ``split`` of the embedded dataset: episode i succeeds when ``succeeds(i, episode)``."""
-    dataset = Dataset()
+    """A complete run of ``split`` of ``DATA``: episode i succeeds when ``succeeds(i, episode)``."""
+    dataset = Dataset(DATA)
     episodes = dataset.split(split).episodes
-    records = [played(i, e, "success" if succeeds(i, e) else ("near", "lost")[i % 2]) for i, e in enumerate(episodes)]
+    records = [played(i, e, "success" if succeeds(i, e) else ("near", "lost")[i % 2], DATA)
+               for i, e in enumerate(episodes)]
     if shuffled:  # as the runner records a sketch-shuffle control: each episode shown another episode's sketch
         sketches = KnownDatasets().facts(dataset.hash, split).shuffled_sketches
         for record in records:
@@ -79,7 +83,7 @@ def test_the_csv_carries_scene_bootstrap_intervals_wider_than_per_episode_ones(b
     scened = next(row for row in board if row["agent"] == "scened")
     low, mean, high = (float(scened[f"{LOW} SR{end}"]) for end in (" lo", "", " hi"))
     assert low < mean < high
-    episodes = Dataset().split(LOW).episodes
+    episodes = Dataset(DATA).split(LOW).episodes
     per_episode = mean_ci([100.0 * (e.scene_id in SCENES_THAT_SUCCEED) for e in episodes])["ci95"]
     assert mean == pytest.approx(100.0 * 74 / 400) and high - low > 3 * (2 * per_episode)  # 2 of 11 scenes succeed
     twin = next(row for row in board if row["agent"] == "twin-a")

@@ -44,16 +44,17 @@ def play(index: int, episode_id: str, scene_id: str = "proc-00000", outcome: str
             "wall_time": 0.01 * (1 + index % 3), "error": error, "sketch_sha256": sketch_sha256}  # fmt: skip
 
 
-def played(i: int, episode, outcome: str = "success") -> dict:
-    """``play`` on episode ``i`` of the embedded split, with the dataset's d0 and sketch, as the leaderboard checks."""
-    sketch = embedded_sketches()[episode.info["sketch_file"]]
+def played(i: int, episode, outcome: str = "success", data: str | None = None) -> dict:
+    """``play`` on episode ``i`` of a split of the embedded dataset ``data`` (None: the default), with the dataset's
+    d0 and sketch, as the leaderboard checks."""
+    sketch = embedded_sketches(data)[episode.info["sketch_file"]]
     return play(i, episode.episode_id, episode.scene_id, outcome, d0=episode.geodesic_distance, sketch_sha256=sketch)
 
 
 @cache
-def embedded_sketches() -> dict[str, str]:
-    """The embedded manifest's sha256 of each file (the sketches among them), by path."""
-    return Dataset().manifest.files
+def embedded_sketches(data: str | None = None) -> dict[str, str]:
+    """An embedded manifest's sha256 of each file (the sketches among them), by path."""
+    return Dataset(data).manifest.files
 
 
 def honest_aggregates(records: list[dict]) -> dict:
@@ -467,7 +468,8 @@ def test_partial_and_modified_runs_are_listed_apart(tmp_path, embedded, split_ep
                            "tinker/modified data", "wanderer/unverified", "drifter/unverified"}  # fmt: skip
     assert status.pop("alpha/ranked") == 1 and all(pd.isna(rank) for rank in status.values())
     text = md.read_text()
-    ranked_part, apart = text.split(f"{embedded.version} (dataset hash")[1].split("Listed apart, not ranked:")
+    section = text.split(f"{embedded.version} (dataset hash")[1].split("### task")[0]  # the next table, if any
+    ranked_part, apart = section.split("Listed apart, not ranked:")
     assert "| 1 | alpha 1 |" in ranked_part and "sprinter" not in ranked_part and "tinker" not in ranked_part
     assert "| partial | sprinter 1 |" in apart and "| modified data | tinker 1 |" in apart and "(3 ep)" in apart
 

@@ -71,8 +71,8 @@ def test_the_shuffled_env_shows_the_partner_sketch_and_keeps_the_episode(episode
             obs, info = shuffled.reset(seed=0, options={"episode_index": i})
             own, own_info = normal.reset(seed=0, options={"episode_index": i})
             partner, _ = normal.reset(seed=0, options={"episode_index": int(p[i])})
-            for key in SKETCH_KEYS:  # the sketch is the partner's ...
-                assert np.array_equal(obs[key], partner[key]), key
+            for key in SKETCH_KEYS:  # the sketch is the partner's (no heading under task v2) ...
+                assert (key in obs) == (key in partner) and np.array_equal(obs.get(key), partner.get(key)), key
             assert not np.array_equal(obs["sketch"], own["sketch"])
             # ... the episode, the view and the labels are the episode's own
             assert np.array_equal(obs["depth"], own["depth"]) and np.array_equal(obs["pose"], own["pose"])

@@ -54,18 +54,25 @@ def test_the_default_env_id_is_the_papers_task():
 
 
 def test_a_task_v1_dataset_plays_task_v1_unless_told_otherwise_and_refuses_v2():
-    # the embedded sor-procedural-v2 draws the heading arrow on every sketch: a task v1 dataset
-    from skena_bench.dataset.store import Dataset
-
-    v1_data = [p for p in [None] if Dataset(p).manifest.task_version == "1"]
-    if not v1_data:
-        pytest.skip("the embedded dataset is made for task v2; the v1 refusal is tested on a v1 build")
-    assert dataset_task_version(None) == "1"
-    env = SkeNaEnv(split="val_seen_low", renderer="fast", resolution=32)
+    # the embedded sor-procedural-v2 draws the heading arrow on every sketch: a task v1 dataset, reached by its name
+    assert dataset_task_version("sor-procedural-v2") == "1" and dataset_task_version(None) == "2"
+    env = SkeNaEnv(split="val_seen_low", data="sor-procedural-v2", renderer="fast", resolution=32)
     obs, _ = env.reset()
     assert env.task.version == "1" and "sketch_heading" in obs
+    env.close()
     with pytest.raises(InvalidArgument, match="task v1 dataset.*--task-version 1"):
-        SkeNaEnv(split="val_seen_low", renderer="fast", resolution=32, task_version="2")
+        SkeNaEnv(split="val_seen_low", data="sor-procedural-v2", renderer="fast", resolution=32, task_version="2")
+
+
+def test_the_embedded_default_plays_the_papers_task_and_draws_the_arrow_for_task_v1():
+    env = SkeNaEnv(split="val_unseen_high", renderer="fast", resolution=32)
+    obs, _ = env.reset()
+    assert env.task.version == "2" and "sketch_heading" not in obs and start_colour_outside_disc(obs) == 0
+    env.close()
+    env = SkeNaEnv(split="val_unseen_high", renderer="fast", resolution=32, task_version="1")
+    obs, _ = env.reset()
+    assert env.task.version == "1" and "sketch_heading" in obs and start_colour_outside_disc(obs) > 0
+    env.close()
 
 
 def test_the_learned_agents_declare_task_v1_and_the_sb3_extractor_reads_either():

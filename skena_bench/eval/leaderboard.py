@@ -752,7 +752,8 @@ def leaderboard(runs: pd.DataFrame) -> pd.DataFrame:
     wide["mean SPL"] = spl.mean(axis=1)
     wide["unranked"] = wide["status"] != RANKED
     wide["incomplete"] = ~wide["status"].isin([RANKED, CONTROL])  # complete controls before partial ones
-    order = {**dict.fromkeys(GROUP, True), "unranked": True, "sketch_shuffle": True, "incomplete": True,
+    # the newest task and dataset first (task v2 before v1, sor-procedural-v3 before v2), then the ranks
+    order = {**dict.fromkeys(GROUP, False), "unranked": True, "sketch_shuffle": True, "incomplete": True,
              "splits": False, "mean SR": False, "mean SPL": False}  # fmt: skip
     wide = wide.sort_values(list(order), ascending=list(order.values())).drop(columns="incomplete")
     ranked = ~wide.pop("unranked")
@@ -823,7 +824,7 @@ def comparisons(board: pd.DataFrame, runs: pd.DataFrame, labels: pd.Series) -> p
                           "significant": difference.excludes_zero, "episodes": difference.episodes,
                           "scenes": difference.scenes})  # fmt: skip
 
-    for _, group in board.groupby(GROUP, sort=True):
+    for _, group in board.groupby(GROUP, sort=False):
         ranked = group[group["status"] == RANKED].sort_values("rank")
         chain = ranked[~ranked["privileged"].astype(bool)]
         for split in VAL_SPLITS:
@@ -976,7 +977,7 @@ def to_markdown(board: pd.DataFrame, runs: pd.DataFrame | None = None, compared:
     if board.empty:
         out.append("No results yet.\n")
     labels = agent_labels(board) if not board.empty else pd.Series(dtype=str)
-    for (task, dataset, digest), group in board.groupby(GROUP, sort=True) if not board.empty else ():
+    for (task, dataset, digest), group in board.groupby(GROUP, sort=False) if not board.empty else ():
         out.append(f"### task v{markdown_cell(task)}, {markdown_cell(dataset)} "
                    f"(dataset hash {markdown_cell(digest[:12])})\n")  # fmt: skip
         splits = [s for s in VAL_SPLITS if f"{s} SR" in group and group[f"{s} SR"].notna().any()]
