@@ -247,10 +247,11 @@ def save_atomic(obj: Any, path: Path) -> None:
     os.replace(tmp, path)
 
 
-def open_demos(root: str, resolution: int, sketch_size: int, rgb: bool = False):
+def open_demos(root: str, resolution: int, sketch_size: int, rgb: bool = False, task_version: str = "1"):
     """The demonstration collection at ``root`` (a ``DemoDataset``), refused with a UserError that says how to
     collect a fitting one unless it holds what the model reads: depth of ``resolution`` px, sketches of
-    ``sketch_size`` px and, with ``rgb``, the RGB camera."""
+    ``sketch_size`` px, the task version the model is for (a collection older than task versions is task v1's)
+    and, with ``rgb``, the RGB camera."""
     from skena_bench.demos.store import DemoDataset
 
     data = DemoDataset(root)
@@ -260,6 +261,13 @@ def open_demos(root: str, resolution: int, sketch_size: int, rgb: bool = False):
             f"{root} holds {got['resolution']} px depth and {got['sketch_size']} px sketches; the model reads "
             f"{resolution} px and {sketch_size} px: collect with `skena-bench demos collect --resolution {resolution} "
             f"--sketch-size {sketch_size}{' --rgb --renderer tiny' if rgb else ''} ...`"
+        )
+    collected = str(got.get("task_version", "1"))
+    if collected != task_version:
+        shown = "the markers only (no start heading)" if collected == "2" else "the start heading"
+        raise UserError(
+            f"{root} was collected under task v{collected} ({shown}); the model is trained for task v{task_version}: "
+            f"collect with `skena-bench demos collect --task-version {task_version} ...`"
         )
     if rgb and not data.has_rgb:
         raise UserError(f"{root} holds no RGB; the model reads RGB-D: collect with `skena-bench demos collect --rgb "
@@ -308,8 +316,9 @@ def play_train_episodes(agent: Any, episodes: int, first: int = 50000, renderer:
     from skena_bench.agents import EpisodeStart
     from skena_bench.env import SkeNaEnv
 
+    versions = getattr(agent, "task_versions", None)  # an agent that plays one task version is probed on it
     env = SkeNaEnv(split="train", renderer=renderer, resolution=agent.resolution, sketch_size=agent.sketch_size,
-                   rgb=bool(getattr(agent, "rgb", False)))  # fmt: skip
+                   rgb=bool(getattr(agent, "rgb", False)), task_version=versions[-1] if versions else None)  # fmt: skip
     results = []
     for index in range(first, first + episodes):
         obs, _ = env.reset(seed=index, options={"episode_index": index})

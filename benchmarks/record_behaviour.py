@@ -5,17 +5,16 @@
 
 An agent's identity on the leaderboard is its name, declared version and checkpoint sha256, not the bytes of its
 source file; ``tests/test_behaviour.py`` holds the shipped agents to that by replaying what this script recorded.
-Per agent (``CASES``: the agent and one committed results file), it picks
-``EPISODES`` episodes of its committed results file (``leaderboard/results/...``, ``CASES``) that took at most
-``MAX_STEPS`` actions (so the test stays quick; a success and a failure among them where the file has both),
-replays them with the run's dataset (an embedded one, by name), task version, seed, renderer and sizes (the file's run block) through the runner's ``play_episode``,
+Per agent (``CASES``: the agent and one committed results file), it picks ``EPISODES`` episodes of its committed
+results file (``leaderboard/results/...``, ``CASES``) that took at most ``MAX_STEPS`` actions (so the test stays
+quick; a success and a failure among them where the file has both), replays them with the run's dataset (an embedded
+one, by name), task version, seed, renderer and sizes (the file's run block) through the runner's ``play_episode``,
 and writes ``tests/data/behaviour/<agent>.json``: the settings, and per episode its id, index, seed, the record's
 ``COMPARED`` fields and the actions (one digit an action: 0 STOP, 1 forward, 2 left, 3 right).
 
 It refuses to write a fixture that disagrees with the committed results: rerun the results first (a new version or
-new weights), then this. The agent plays in this process here (the runner gives it one of its own; the
-observations are the same), which the test does too.
-"""
+new weights), then this. The agent plays in this process here (the runner gives it one of its own; the observations
+are the same), which the test does too."""
 
 from __future__ import annotations
 

@@ -32,10 +32,10 @@ from pathlib import Path
 import numpy as np
 
 from skena_bench.dataset.sampling import SEEN_SCENE_SEEDS, sample_episode
-from skena_bench.scenes.procedural import cached_apartment
-from skena_bench.sketch import SketchConfig, SketchQualityError, draw_sketch, stages
 from skena_bench.dataset.store import Dataset
 from skena_bench.eval.stats import scene_bootstrap
+from skena_bench.scenes.procedural import cached_apartment
+from skena_bench.sketch import SketchConfig, SketchQualityError, draw_sketch, stages
 from skena_bench.sketch.reading import goal_read_off, marker_pixels, markers_read_off, true_goal
 from skena_bench.sketch.transform import Distortion
 
@@ -129,8 +129,10 @@ def dataset_gaps(data: str, out: Path | None) -> int:
 
     lows = [e for g in ("seen", "unseen") for e in split[g, "low"]]
     k = float(np.median([np.linalg.norm(np.subtract(*markers(e, "low")[:2])) / e.euclidean_distance for e in lows]))
-    print(f"{dataset.version}: K = {k:.5f} canvas per metre (median over the low sketches); the reader is given "
-          "the drawn heading")
+    print(
+        f"{dataset.version}: K = {k:.5f} canvas per metre (median over the low sketches); the reader is given "
+        "the drawn heading"
+    )
     report = {"dataset": dataset.version, "dataset_hash": dataset.hash, "k_canvas_per_m": k, "groups": {},
               "command": f"python benchmarks/sketch_scale_error.py --data {data}"}  # fmt: skip
     for group in ("seen", "unseen"):

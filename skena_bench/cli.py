@@ -214,7 +214,8 @@ def _sketch_show(args: argparse.Namespace) -> int:
 
     dataset, episode = _find_episode(args.data, args.split, args.episode)
     seed = dataset.manifest.config.seed
-    print(f"wrote {pipeline_figure(dataset.scene(episode.scene_id), episode, args.out, seed=seed)}")
+    figure = pipeline_figure(dataset.scene(episode.scene_id), episode, args.out, seed, dataset.manifest.config.sketch)
+    print(f"wrote {figure}")  # drawn as the dataset draws its sketches (v3: markers only)
     return 0
 
 

@@ -205,7 +205,7 @@ def test_draw_strokes_with_pen_and_eraser_and_the_env_plays_the_stored_sketch(tm
     markers = find_markers(image)  # the system's markers, where it put them, untouched by the strokes
     assert np.allclose(markers.start * 512, task.start, atol=3) and np.allclose(markers.goal * 512, task.goal, atol=3)
     assert math.isclose(meta["sketch_heading"], task.heading, abs_tol=1e-9)
-    env = gym.make("skena/SkeNa-v1", split="val_unseen_high", user_sketches=str(store), resolution=32)
+    env = gym.make("skena/SkeNa-v2", split="val_unseen_high", user_sketches=str(store), resolution=32)
     obs, _ = env.reset(options={"episode_index": 3})
     assert np.array_equal(obs["sketch"], image)  # the env plays the episode with the drawn sketch
     assert np.allclose(obs["sketch_start"], meta["sketch_start"])

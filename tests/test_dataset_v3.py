@@ -257,7 +257,9 @@ def test_the_embedded_default_is_a_v3_build_of_the_default_config(group):
         for style in ("low", "high"):
             episode = embedded.split(f"{group}_{style}").episodes[index]
             scene = cached_apartment(episode.scene_seed)
-            sketch = draw_sketch(scene, episode, style, config.seed, config.sketch, stages(scene, episode, config.sketch))
+            sketch = draw_sketch(
+                scene, episode, style, config.seed, config.sketch, stages(scene, episode, config.sketch)
+            )
             rel = f"sketches/{group}_{style}/{index:05d}.png"
             assert hashlib.sha256(_sketch_payload(sketch)["png"]).hexdigest() == embedded.manifest.files[rel], rel
 

@@ -30,8 +30,9 @@ def run(split: str, succeeds: Callable[[int, object], bool], name: str, shuffled
     """A complete run of ``split`` of ``DATA``: episode i succeeds when ``succeeds(i, episode)``."""
     dataset = Dataset(DATA)
     episodes = dataset.split(split).episodes
-    records = [played(i, e, "success" if succeeds(i, e) else ("near", "lost")[i % 2], DATA)
-               for i, e in enumerate(episodes)]
+    records = [
+        played(i, e, "success" if succeeds(i, e) else ("near", "lost")[i % 2], DATA) for i, e in enumerate(episodes)
+    ]
     if shuffled:  # as the runner records a sketch-shuffle control: each episode shown another episode's sketch
         sketches = KnownDatasets().facts(dataset.hash, split).shuffled_sketches
         for record in records:

@@ -93,3 +93,67 @@ def test_the_learned_agents_declare_task_v1_and_the_sb3_extractor_reads_either()
         batch = {k: torch.as_tensor(np.stack([s.sample(), s.sample()])).float() for k, s in space.spaces.items()}
         sizes[version] = extractor(batch).shape[1]
     assert sizes["1"] == sizes["2"] + 2  # sin and cos of the heading
+
+
+def test_a_v2_dataset_file_is_ranked_on_its_own_table_and_a_relabelled_one_is_refused(tmp_path):
+    """Results on sor-procedural-v2 and on v3 are never mixed: each is ranked on the table of its task version and
+    dataset; a v2 file whose dataset block claims v3 is refused, saying whose hash it carries."""
+    import copy
+
+    from skena_bench.dataset.store import Dataset
+    from skena_bench.eval.leaderboard import write_leaderboard
+    from tests.conftest import write
+    from tests.test_results import SPLIT, embedded_block, played, results_file
+
+    runs = tmp_path / "runs"
+    for data in ("sor-procedural-v3", "sor-procedural-v2"):
+        dataset = Dataset(data)
+        records = [
+            played(i, e, "success" if i % 2 else "lost", data) for i, e in enumerate(dataset.split(SPLIT).episodes)
+        ]
+        write(runs, f"{data}.json", results_file(records, embedded_block(dataset)))
+        if data == "sor-procedural-v2":
+            relabelled = copy.deepcopy(results_file(records, embedded_block(dataset), name="beta"))
+            relabelled["dataset"]["version"] = "sor-procedural-v3"
+            write(runs, "relabelled.json", relabelled)
+    with pytest.warns(UserWarning, match="relabelled.json: its dataset hash is sor-procedural-v2's, but it names "
+                                         "sor-procedural-v3"):  # fmt: skip
+        _, md, board = write_leaderboard([runs], tmp_path / "lb")
+    ranked = board[board["status"] == "ranked"]
+    assert sorted(ranked["dataset_version"]) == ["sor-procedural-v2", "sor-procedural-v3"]
+    assert list(ranked["rank"]) == [1, 1]  # one table each
+    assert "beta" not in set(board["agent"])
+    text = md.read_text()
+    assert text.index("### task v1, sor-procedural-v3") < text.index("### task v1, sor-procedural-v2")
+
+
+def test_an_agent_of_task_v1_only_plays_task_v1_unless_told_otherwise(tmp_path, capsys):
+    """``skena-bench eval --agent skenavigator`` on the default (task v2) dataset plays the agent's task, v1, and
+    says so; ``--task-version 2`` given explicitly is refused with what to do."""
+    from skena_bench.errors import RunError
+    from skena_bench.eval.runner import EvalConfig, run_eval
+    from tests.conftest import write_agent
+
+    path = write_agent(
+        tmp_path,
+        """
+        class HeadingReader:
+            name = "heading-reader"
+            task_versions = ("1",)
+
+            def reset(self, start):
+                self.version = start.task.version
+
+            def act(self, observation):
+                assert self.version == "1" and "sketch_heading" in observation
+                return 0
+    """,
+    )
+    settings = {"agent": f"{path}:HeadingReader", "split": "val_unseen_high", "episodes": 2, "resolution": 32,
+                "workers": 1, "renderer": "fast"}  # fmt: skip
+    results = run_eval(EvalConfig(**settings, out=str(tmp_path / "r.json")), progress=True)[0]
+    assert results["task"]["version"] == "1" and results["dataset"]["version"] == "sor-procedural-v3"
+    assert all(r["error"] is None for r in results["episodes"])
+    assert "plays task v1 only, so this run plays task v1 (the heading arrow drawn" in capsys.readouterr().err
+    with pytest.raises(RunError, match="plays task v1 only, and this run is task v2.*--task-version 1"):
+        run_eval(EvalConfig(**settings, out=str(tmp_path / "r2.json"), task_version="2"), progress=False)

@@ -122,7 +122,7 @@ def test_no_label_reaches_an_agent_under_the_runner(tmp_path):
     path = write_agent(
         tmp_path,
         """
-        EXPECTED = {"depth", "sketch", "sketch_start", "sketch_goal", "sketch_heading", "pose"}
+        EXPECTED = {"depth", "sketch", "sketch_start", "sketch_goal", "pose"}  # task v2, the default: no heading
 
         class Inspector:
             def reset(self, start):

@@ -20,6 +20,7 @@ import zlib
 from pathlib import Path
 
 import cv2
+import numpy as np
 import pytest
 import tomllib
 
@@ -308,3 +309,20 @@ def test_an_eval_on_a_broken_stored_sketch_stops_with_a_user_error_naming_it(tmp
     with pytest.raises(UserError, match="val_unseen-00000.png declares 100000 x 100000 pixels") as refused:
         evaluate(tmp_path, agent="random", user_sketches=str(store))
     assert "Traceback" not in str(refused.value)
+
+
+def test_the_drawing_page_shows_the_heading_arrow_only_for_a_task_v1_dataset(tmp_path):
+    """On the default (task v2) dataset the canvas shows the two discs, as its sketches do, so a drawing leaks no
+    heading; on sor-procedural-v2 (task v1) it shows the arrow too."""
+    from skena_bench.sketch.user import find_markers
+    from skena_bench.web.draw import canvas_with_markers
+
+    counts = {}
+    for data in (None, "sor-procedural-v2"):
+        task = prepare(SPLIT, "1", tmp_path / f"store-{data}", data=data)
+        paper = canvas_with_markers(task)
+        blue = (paper[..., 2] > 180) & (paper[..., 0] < 100)  # the start marker's colour
+        counts[data] = int(blue.sum())
+        markers = find_markers(paper)
+        assert np.allclose(markers.start * paper.shape[0], task.start, atol=3)
+    assert counts["sor-procedural-v2"] > 1.2 * counts[None]  # the arrow adds start-coloured ink beside the disc

@@ -84,11 +84,13 @@ class TinyRun:
 
     @cached_property
     def demos(self) -> Path:
-        """Three train episodes of expert demonstrations at the models' sizes (64 px depth, 128 px sketch)."""
+        """Three train episodes of expert demonstrations at the models' sizes (64 px depth, 128 px sketch), under task
+        v1 (the shipped models read the start heading)."""
         from skena_bench.cli import main
 
         out = self.root / "demos"
-        assert main(["demos", "collect", "--episodes", "3", "--out", str(out), "--sketch-size", "128", "--quiet"]) == 0
+        argv = ["demos", "collect", "--episodes", "3", "--out", str(out), "--sketch-size", "128", "--task-version", "1"]
+        assert main([*argv, "--quiet"]) == 0
         return out
 
     @cached_property
@@ -98,6 +100,16 @@ class TinyRun:
 
         out = self.root / "small-demos"
         assert main(["demos", "collect", "--episodes", "1", "--out", str(out), "--resolution", "32", "--quiet"]) == 0
+        return out
+
+    @cached_property
+    def v2_demos(self) -> Path:
+        """One episode of demonstrations at the models' sizes under task v2 (no heading): the wrong task for both."""
+        from skena_bench.cli import main
+
+        out = self.root / "v2-demos"
+        argv = ["demos", "collect", "--episodes", "1", "--out", str(out), "--sketch-size", "128", "--task-version", "2"]
+        assert main([*argv, "--quiet"]) == 0
         return out
 
     @cached_property

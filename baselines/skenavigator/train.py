@@ -77,6 +77,8 @@ class Args(RunArgs, EnvSpec):
 
     split: Split = Split.TRAIN
     """The split the envs play: train (the val splits are for evaluation only)."""
+    task_version: str | None = "1"
+    """Task version of the training envs and demonstrations: 1, the start heading given (this model reads it)."""
     expert_labels: bool = True
     """The expert's action in every step's info: DAgger's labels and the paper reward's imitation term."""
     renderer: str = "fast"
@@ -140,6 +142,9 @@ class Args(RunArgs, EnvSpec):
         super().check()
         if self.variant not in VARIANTS:
             raise InvalidArgument(f"--variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
+        if self.task_version != "1":
+            raise InvalidArgument(f"--task-version {self.task_version}: this SkeNavigator reads the start heading, "
+                                  "so it trains on task v1 only; give --task-version 1")  # fmt: skip
         if self.bc_updates > 0 and not self.demos:
             raise InvalidArgument("--bc-updates needs --demos DIR (collect them with `skena-bench demos collect`)")
         if self.num_envs % self.minibatches:
@@ -208,7 +213,7 @@ class DemoEpisodes:
     """Whole episodes of a demonstration collection at the model's sizes (read on demand)."""
 
     def __init__(self, root: str, config: ModelConfig):
-        self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb)
+        self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb, task_version="1")
         steps = [e["steps"] for e in self.data.episodes()]
         self.offsets = np.concatenate([[0], np.cumsum(steps)])
 

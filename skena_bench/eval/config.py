@@ -126,7 +126,8 @@ class EvalConfig(EnvSpec):
     def for_agent(self, wants: dict[str, Any]) -> EvalConfig:
         """This config with the sizes the agent was trained with filled in (``wants``: its ``resolution``,
         ``sketch_size`` and ``rgb`` attributes, as its process reported them), so the env renders what the agent
-        expects; RunError when a size given explicitly contradicts the agent's."""
+        expects, and the task version the agent plays (``task_versions``) when none was given and the dataset's is
+        not among them; RunError when a size or a task version given explicitly contradicts the agent's."""
         task = self.task_config()
         sizes = {}
         for name, default in (("resolution", task.camera.width), ("sketch_size", task.sketch_size)):
@@ -140,7 +141,10 @@ class EvalConfig(EnvSpec):
                 )
             sizes[name] = int(given or wanted or default)
         plays = wants.get("task_versions")
-        if plays is not None and task.version not in plays:
+        chosen = {}
+        if plays is not None and task.version not in plays and self.task_version is None:
+            chosen = {"task_version": str(plays[-1])}  # unset: the agent's own task (the runner says so)
+        elif plays is not None and task.version not in plays:
             versions = " and ".join(f"v{v}" for v in plays)
             raise RunError(
                 f"the agent plays task {versions} only, and this run is task v{task.version}"
@@ -151,7 +155,7 @@ class EvalConfig(EnvSpec):
         if self.rgb is False and wants_rgb:
             raise RunError("the agent reads the RGB camera; leave out the option that turned it off")
         batch = self.batch or wants.get("batch_size") or 1
-        resolved = dataclasses.replace(self, **sizes, rgb=bool(self.rgb) or wants_rgb, batch=batch)
+        resolved = dataclasses.replace(self, **sizes, **chosen, rgb=bool(self.rgb) or wants_rgb, batch=batch)
         resolved.check()
         return resolved
 

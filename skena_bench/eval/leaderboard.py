@@ -49,8 +49,8 @@ import pandas as pd
 from skena_bench.agents import IDENTITY_FIELDS, PROVENANCE_FIELDS, builtin_agents
 from skena_bench.config import TASK_VERSIONS, TaskConfig
 from skena_bench.core import Episode
-from skena_bench.dataset.splits import VAL_SPLITS
 from skena_bench.dataset.manifest import DATASET_NAME
+from skena_bench.dataset.splits import VAL_SPLITS
 from skena_bench.dataset.store import EMBEDDED_VERSION, Dataset, DatasetError, embedded_names
 from skena_bench.errors import InvalidArgument
 from skena_bench.eval.schema import (

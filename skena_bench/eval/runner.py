@@ -236,8 +236,18 @@ def run_eval(config: EvalConfig, progress: bool = True) -> tuple[ResultsFile, Pa
             "Restore the dataset (`skena-bench dataset verify` names every file), or pass --allow-modified-data "
             "to run anyway with results marked not comparable"
         )
+    given = config.task_version
     agent_info, config = _probe_agent(config)
-    if progress and config.task_version is None and task.version != TASK_VERSION:
+    if config.task_version != given:  # the agent plays another task version than the dataset's: it was chosen
+        task = config.task_config()
+        if dataset.manifest.task_version == "1" and not task.heading_given:
+            raise RunError(f"the agent plays task v{task.version} only, and {dataset.version}'s sketches show the "
+                           "start heading (a task v1 dataset): give a dataset made for task v2")  # fmt: skip
+        if progress:
+            print(f"note: {config.agent} plays task v{task.version} only, so this run plays task v{task.version}"
+                  + (" (the heading arrow drawn on each sketch)" if task.heading_given else "")
+                  + f"; its results rank on task v{task.version}'s table", file=sys.stderr)  # fmt: skip
+    elif progress and config.task_version is None and task.version != TASK_VERSION:
         print(f"note: {dataset.version} is a task v{task.version} dataset, so this run plays task v{task.version} "
               f"(the default task, v{TASK_VERSION}, needs a dataset made for it)", file=sys.stderr)  # fmt: skip
     config = config.for_data(dataset)

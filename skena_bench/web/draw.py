@@ -83,6 +83,9 @@ class DrawTask:
     """The walk-through (with ``from_views``): base64 PNG depth and RGB per step of the expert."""
     saved: list[str] = field(default_factory=list)
     """Paths of the metadata stored by each save of this session."""
+    heading_arrow: bool = False
+    """Draw the start heading's arrow at the start marker: only for a task v1 dataset, whose sketches show it (on a
+    task v2 dataset the drawing shows the two discs, as its own sketches do; task v1 draws the arrow at load)."""
 
     @property
     def meta_path(self) -> Path:
@@ -95,7 +98,8 @@ class DrawTask:
 
     def draw_markers(self, image: np.ndarray) -> None:
         """The start and goal markers, where this task places them, onto ``image`` (RGB, canvas-sized)."""
-        draw_markers(image, np.asarray(self.start), self.heading, np.asarray(self.goal), MarkerStyle())
+        style = MarkerStyle(heading_arrow=self.heading_arrow)
+        draw_markers(image, np.asarray(self.start), self.heading, np.asarray(self.goal), style)
 
 
 def canvas_with_markers(task: DrawTask, size: int = CANVAS) -> np.ndarray:
@@ -160,7 +164,7 @@ def prepare(
     ep = view.episodes[index]
     scene = dataset.scene(ep.scene_id)
     task = DrawTask(split=split, episode=ep, store=Path(store), from_views=from_views, start=(0, 0), goal=(0, 0),
-                    heading=0.0)  # fmt: skip
+                    heading=0.0, heading_arrow=dataset.manifest.task_version == "1")  # fmt: skip
     if task.meta_path.exists() and not overwrite:
         raise InvalidArgument(f"a sketch for {ep.episode_id} is already stored at {task.meta_path}; pass --overwrite "
                               "to draw it again, or give another --store")  # fmt: skip
