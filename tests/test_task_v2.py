@@ -3,6 +3,8 @@ heading given) stays selectable, and a dataset made for one task is never silent
 
 from __future__ import annotations
 
+import json
+
 import gymnasium
 import numpy as np
 import pytest
@@ -157,3 +159,17 @@ def test_an_agent_of_task_v1_only_plays_task_v1_unless_told_otherwise(tmp_path, 
     assert "plays task v1 only, so this run plays task v1 (the heading arrow drawn" in capsys.readouterr().err
     with pytest.raises(RunError, match="plays task v1 only, and this run is task v2.*--task-version 1"):
         run_eval(EvalConfig(**settings, out=str(tmp_path / "r2.json"), task_version="2"), progress=False)
+
+
+def test_eval_on_the_v2_dataset_plays_task_v1_and_says_so(tmp_path, capsys):
+    """``--data sor-procedural-v2`` (an older dataset, its sketches with the arrow) still evaluates, under task v1,
+    and the runner says why; the results name that dataset and task, so they rank on their own table."""
+    from skena_bench.cli import main
+
+    out = tmp_path / "v2.json"
+    argv = ["eval", "--agent", "random", "--split", "val_seen_low", "--data", "sor-procedural-v2", "--episodes", "2",
+            "--resolution", "32", "--renderer", "fast", "--workers", "1", "--out", str(out)]  # fmt: skip
+    assert main(argv) == 0
+    assert "sor-procedural-v2 is a task v1 dataset, so this run plays task v1" in capsys.readouterr().err
+    data = json.loads(out.read_text())
+    assert data["task"]["version"] == "1" and data["dataset"]["version"] == "sor-procedural-v2"
