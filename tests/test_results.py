@@ -568,6 +568,10 @@ def test_cli_leaderboard_over_an_empty_results_file(tmp_path, capsys):
     # the skipped file is a note in one line, not a UserWarning with its source line
     assert re.search(r"skena-bench leaderboard: note: skipping \S*empty.json: no schema_version", err)
     assert "UserWarning" not in err
+    # the HTML page too: an empty board says so and still lists the skipped file
+    assert main(["leaderboard", str(tmp_path / "runs"), "--out", str(tmp_path / "lb"), "--html"]) == 0
+    page = (tmp_path / "lb" / "leaderboard.html").read_text()
+    assert "No results yet." in page and "empty.json" in page
 
 
 def test_the_html_leaderboard_holds_every_row_escaped_with_its_charts(tmp_path, embedded, split_episodes):

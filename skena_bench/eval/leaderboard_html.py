@@ -248,11 +248,12 @@ def to_html(
            f"<style>{STYLE}</style></head><body>", "<h1>skena-bench leaderboard</h1>"]  # fmt: skip
     if board.empty:
         out.append("<p>No results yet.</p>")
-    runs = runs.copy()
-    runs["key"] = runs[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + runs["sketch_shuffle"].astype(str)
-    board_keys = board[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + board["sketch_shuffle"].astype(str)
-    label_of = dict(zip(board_keys, labels))
-    for (task, dataset, digest), group in board.groupby(GROUP, sort=False):
+    else:
+        runs = runs.copy()
+        runs["key"] = runs[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + runs["sketch_shuffle"].astype(str)
+        board_keys = board[AGENT[:-1]].astype(str).agg("|".join, axis=1) + "|" + board["sketch_shuffle"].astype(str)
+        label_of = dict(zip(board_keys, labels))
+    for (task, dataset, digest), group in board.groupby(GROUP, sort=False) if not board.empty else ():
         out.append(f"<h2>task v{_esc(task)}, {_esc(dataset)} (dataset hash {_esc(str(digest)[:12])})</h2>")
         splits = [s for s in VAL_SPLITS if f"{s} SR" in group and group[f"{s} SR"].notna().any()]
         is_ranked = group["status"] == RANKED
