@@ -26,6 +26,14 @@ def sketch_to_start_frame(points: torch.Tensor, start: torch.Tensor, heading: to
     return rotate(up, -heading.reshape(shape[:-1]))
 
 
+def sketch_relative_to_start(points: torch.Tensor, start: torch.Tensor) -> torch.Tensor:
+    """Sketch points (B, ..., 2) in image coordinates (0..1, y down) relative to the start marker, still in the
+    image's axes (x right, y down), in sketch units: what a model that is not told the start heading (task v2) can
+    know; ``sketch_to_start_frame`` turns them by the heading instead."""
+    shape = (start.shape[0],) + (1,) * (points.dim() - 2) + (2,)
+    return points - start.reshape(shape)
+
+
 def parameter_count(module: nn.Module) -> int:
     """Number of trainable parameters."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)

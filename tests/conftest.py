@@ -30,7 +30,12 @@ def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
 
 
 TIERS: dict[str, set[str]] = {
-    "train": {"test_skenavigator.py", "test_flodiff.py", "test_sb3.py::test_ppo_learns_saves_loads_and_predicts"},
+    "train": {
+        "test_skenavigator.py",
+        "test_skenavigator_v2.py",
+        "test_flodiff.py",
+        "test_sb3.py::test_ppo_learns_saves_loads_and_predicts",
+    },
     "ray": {"test_ray_backend.py"},
     "browser": {"test_browser.py"},
     "slow": {

@@ -177,13 +177,14 @@ def test_the_trainer_names_demonstrations_of_the_wrong_size(tiny_run, tmp_path):
     assert run.code == 2 and "--resolution 64 --sketch-size 128" in run.err
 
 
-def test_the_trainer_refuses_task_v2_demonstrations_and_a_task_v2_run(tiny_run, tmp_path):
-    """This SkeNavigator reads the start heading: demonstrations collected under task v2 (no heading) are refused
-    with the command that collects fitting ones, and so is a run asked for task v2."""
+def test_the_trainer_refuses_demonstrations_of_the_other_task_version(tiny_run, tmp_path):
+    """A task-v1 run (today's models read the start heading) refuses demonstrations collected under task v2 (no
+    heading), and a task-v2 run those of task v1, each with the command that collects fitting ones."""
     run = run_main(train_main, "--out", str(tmp_path / "run"), "--demos", str(tiny_run.v2_demos), "--bc-updates", "1")
     assert run.code == 2 and "collected under task v2" in run.err and "--task-version 1" in run.err
-    run = run_main(train_main, "--out", str(tmp_path / "run2"), "--task-version", "2", "--total-steps", "10")
-    assert run.code == 2 and "trains on task v1 only" in run.err
+    run = run_main(train_main, "--out", str(tmp_path / "run2"), "--task-version", "2", "--demos", str(tiny_run.demos),
+                   "--bc-updates", "1")  # fmt: skip
+    assert run.code == 2 and "collected under task v1" in run.err and "--task-version 2" in run.err
 
 
 # -- the agent ------------------------------------------------------------------------------------------------------

@@ -5,9 +5,11 @@ GRU, and picks its action with a generator seeded by the runner's per-episode se
 with the checkpoint's ``stop_threshold`` (chosen on train episodes, see the model card) it STOPs when the
 policy's STOP probability reaches the threshold and otherwise samples among the three moves; without one it
 samples from the whole policy. Imitation leaves STOP, one label per episode, a small probability everywhere,
-which plain sampling turns into early stops. The sketch (and, with DAGP, its RMD tokens) is encoded once, at the
-episode's first step. ``trace()`` gives DAGP's goal prediction at every step, in the start frame, for the
-runner's ``--record``.
+which plain sampling turns into early stops. A checkpoint with the distance head (task v2, issue 27) STOPs instead
+when its predicted geodesic distance to the goal is at most ``stop_distance`` (the checkpoint's meta value, else
+``STOP_DISTANCE``) and samples among the three moves otherwise. The sketch (and, with DAGP, its RMD tokens) is
+encoded once, at the episode's first step. ``trace()`` gives DAGP's goal prediction at every step, in the start
+frame, for the runner's ``--record``.
 
 Batched (``reset_batch`` / ``act_batch``, see ``skena_bench.agents``): each slot keeps its own episode (map, sketch
 code, GRU state, previous action, generator, goals); a step runs the encoders, DAGP and the GRU once over the
@@ -31,6 +33,9 @@ from skena_bench.agents import EpisodeStart
 WEIGHTS = Path(__file__).parent / "weights"
 FIRST_ACTION = 4
 """The previous action the policy sees at an episode's first step (the action embedding's extra entry)."""
+STOP_DISTANCE = 0.8
+"""Default ``stop_distance``, metres: STOP when the distance head predicts the goal this near (success is within
+1 m; a checkpoint's meta ``stop_distance``, chosen on train episodes, overrides it)."""
 
 
 @dataclass
@@ -56,12 +61,17 @@ class SkeNavigatorAgent:
     name = "skenavigator"
     version = "1"
     privileged = False
-    task_versions = ("1",)
-    """Trained on task v1's observations: it reads ``sketch_heading``, which task v2 does not give."""
+    task_versions: tuple[str, ...] = ("1",)
+    """The task versions it plays; set per instance from the checkpoint's config: ("1",) for a model that reads
+    ``sketch_heading`` (``heading_input``: the shipped ones), which task v2 does not give, else ("2",)."""
     variant = "full"
     greedy = False
     """Take the most likely action instead of sampling (sampling, seeded per episode, is what the results use)."""
     stop_threshold: float | None = None
+    """STOP when the policy's STOP probability reaches this (the checkpoint's meta ``stop_threshold``); None:
+    sample from the whole policy. Not used with the distance head."""
+    stop_distance: float = STOP_DISTANCE
+    """With the distance head: STOP when the predicted distance to the goal is at most this, metres."""
     batch_size = 16
     """Episodes it asks to play at once: in 16 slots a step costs the agent less than half its time alone
     (``benchmarks/bench_agent_batch.py``)."""
@@ -83,9 +93,12 @@ class SkeNavigatorAgent:
         self.resolution = config.resolution
         self.sketch_size = config.sketch_size
         self.rgb = config.use_rgb
+        self.task_versions = ("1",) if config.heading_input else ("2",)
         self._torch = torch
         if "stop_threshold" in saved.get("meta", {}):  # the decision rule chosen on train episodes (model card)
             self.stop_threshold = saved["meta"]["stop_threshold"]
+        if "stop_distance" in saved.get("meta", {}):
+            self.stop_distance = float(saved["meta"]["stop_distance"])
         self.net = net.make_rowwise()
         self._slots: dict[int, Slot] = {}
 
@@ -116,8 +129,9 @@ class SkeNavigatorAgent:
             prev = torch.tensor([slot.prev for slot in slots])
             inputs, goal = self.net.step_inputs(self._step_tensors(slots, views), code, prev)
             state = torch.cat([slot.state for slot in slots], dim=1)
-            logits, _, state = self.net.recurrent(inputs[None], state, torch.tensor([[float(f) for f in first]]))
-            actions = [self._choose(logits[0, i], slot.generator) for i, slot in enumerate(slots)]
+            logits, _, state, distance = self.net.heads(inputs[None], state, torch.tensor([[float(f) for f in first]]))
+            actions = [self._choose(logits[0, i], slot.generator, None if distance is None else float(distance[0, i]))
+                       for i, slot in enumerate(slots)]  # fmt: skip
         for i, (slot, action) in enumerate(zip(slots, actions)):
             slot.state = state[:, i : i + 1]
             slot.prev = action
@@ -131,10 +145,10 @@ class SkeNavigatorAgent:
             return
         torch = self._torch
         sketches = np.stack([np.ascontiguousarray(v["sketch"].transpose(2, 0, 1)) for v in views])
+        keys = ("sketch_start", "sketch_goal") + (("sketch_heading",) if self.config.heading_input else ())
         code = self.net.encode_sketch({
             "sketch": torch.from_numpy(sketches),
-            **{key: torch.from_numpy(np.stack([np.asarray(v[key], np.float32) for v in views]))
-               for key in ("sketch_start", "sketch_goal", "sketch_heading")},
+            **{key: torch.from_numpy(np.stack([np.asarray(v[key], np.float32) for v in views])) for key in keys},
         })  # fmt: skip
         for i, slot in enumerate(slots):
             slot.code = {key: value[i : i + 1] for key, value in code.items()}
@@ -153,10 +167,17 @@ class SkeNavigatorAgent:
             obs["map"] = torch.from_numpy(np.stack(maps))
         return obs
 
-    def _choose(self, logits: Any, generator: Any) -> int:
-        """One slot's action from its logits (4,) and its own generator (see the module docstring)."""
+    def _choose(self, logits: Any, generator: Any, distance: float | None = None) -> int:
+        """One slot's action from its logits (4,), its own generator and, with the distance head, its predicted
+        distance to the goal in metres (see the module docstring)."""
         torch = self._torch
         probs = torch.softmax(logits, dim=0)
+        if distance is not None:  # the distance head decides STOP; the policy picks the move
+            if distance <= self.stop_distance:
+                return 0
+            if self.greedy:
+                return 1 + int(probs[1:].argmax())
+            return 1 + int(torch.multinomial(probs[1:], 1, generator=generator))
         if self.greedy:
             return int(probs.argmax())
         if self.stop_threshold is not None:

@@ -20,7 +20,8 @@ from skena_baselines.training import ship_half
 AGENTS = {"skenavigator": "full", "skenavigator-map": "map", "skenavigator-depth": "depth", "skenavigator-rgbd": "rgbd"}
 
 
-def export(run: Path, agent: str, stop_threshold: float | None = None, weights: Path = WEIGHTS) -> Path:
+def export(run: Path, agent: str, stop_threshold: float | None = None, weights: Path = WEIGHTS,
+           stop_distance: float | None = None) -> Path:  # fmt: skip
     saved = read_checkpoint(run / "model.pt", "SkeNavigator", "give the --out directory of a finished training run")
     variant = saved.get("meta", {}).get("variant")
     if AGENTS[agent] != variant:
@@ -28,6 +29,8 @@ def export(run: Path, agent: str, stop_threshold: float | None = None, weights: 
     meta = dict(saved["meta"])
     if stop_threshold is not None:
         meta["stop_threshold"] = float(stop_threshold)
+    if stop_distance is not None:  # a model with the distance head (task v2) STOPs by it
+        meta["stop_distance"] = float(stop_distance)
     return ship_half(saved, meta, weights / f"{agent}.pt", run, weights / f"{agent}_curve.png", plot_curve)
 
 
@@ -37,9 +40,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--agent", required=True, choices=list(AGENTS), help="the agent that will load it")
     parser.add_argument("--stop-threshold", type=float, help="STOP when its probability reaches this (chosen on "
                         "train episodes); otherwise sample among the moves")  # fmt: skip
+    parser.add_argument("--stop-distance", type=float, help="with the distance head (task v2): STOP when the "
+                        "predicted distance to the goal is at most this many metres (default 0.8)")  # fmt: skip
     args = parser.parse_args(argv)
     try:
-        out = export(args.run, args.agent, args.stop_threshold)
+        out = export(args.run, args.agent, args.stop_threshold, stop_distance=args.stop_distance)
     except CheckpointError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

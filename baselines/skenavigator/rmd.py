@@ -9,6 +9,9 @@ obstacle cell (the map's border counts as one) over ``max_range``, in [0, 1]: 0 
 obstacle, 1 when the ray stays free out to its range. Each keypoint's descriptor is its N distances followed by
 its (x, y): ``(B, M1 * M2, N + 2)``, keypoints in row-major order (row 0, the top of the map, first).
 
+``unknown_ray_distances`` measures the same rays on a map's explored channel: the distance to the first unknown
+cell (``ModelConfig.map_explored``, task v2), so a ray into unseen space does not read as free.
+
 Everything is batched gathers on one tensor, so a batch of maps costs one pass; on this project's 9 x 9 x 8 setting
 and 128-cell maps, about 41k samples per map.
 """
@@ -62,6 +65,23 @@ def ray_descriptors(
     )
     distance = t[first] / max_range  # (B, K, N) in [0, 1]
     return torch.cat([distance, keypoints.expand(batch, -1, -1)], dim=2)
+
+
+def unknown_ray_distances(
+    explored: torch.Tensor,
+    rows: int = 9,
+    cols: int = 9,
+    rays: int = 8,
+    max_range: float = 0.5,
+) -> torch.Tensor:
+    """Per keypoint and ray, the distance to the first unknown cell of a batch of explored masks (B, H, W):
+    (B, rows * cols, rays) in [0, 1], as a fraction of ``max_range`` exactly as ``ray_descriptors`` measures the
+    distance to the first obstacle (the same keypoints, rays and samples; off the map counts as unknown, 1 where
+    the whole ray is explored). A keypoint on an unknown cell reads 0. Batched gathers in torch, like the RMD."""
+    if explored.dim() != 3:
+        raise ValueError(f"explored must be (B, H, W), got shape {tuple(explored.shape)}")
+    unknown = ~explored if explored.dtype == torch.bool else explored <= 0.5
+    return ray_descriptors(unknown, rows, cols, rays, max_range)[..., :rays]
 
 
 @lru_cache(maxsize=16)

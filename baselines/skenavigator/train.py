@@ -25,6 +25,12 @@ Phases (each optional; a run may be resumed in any of them):
    decay 0.01. The critic first learns alone for ``critic_warmup`` updates so that a fresh value head does not
    pull the cloned policy around.
 
+Task versions (``--task-version``): 1 (the default; the shipped models) trains today's configs, which read the
+start heading; 2 (the paper's task: no heading) trains the task-v2 architecture of issue 27 (``TASK_V2``): no
+heading input, an explored channel in DAGP's map RMD, no marker prior in DAGP's head, a distance-to-goal head
+(trained in every phase with ``--distance-coef`` against the geodesic distance: the demonstrations' ``distance``,
+the env's ``info["distance_to_goal"]`` in DAgger and PPO) and the goal loss in metres, on 128 map cells of 0.25 m.
+
 Resume (``skena_baselines.training.Run``): a checkpoint (every ``checkpoint_minutes``) holds the weights, the
 phase's optimiser, every random generator, the log so far, DAgger's episodes and, in PPO, each env's episode (its
 index and the actions taken since its reset; the env is deterministic, so replaying them restores the exact state,
@@ -45,7 +51,7 @@ from typing import Any
 import numpy as np
 import torch
 from skena_baselines.common import parameter_count
-from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, goal_loss
+from skena_baselines.skenavigator.model import ModelConfig, SkeNavigatorNet, distance_loss, goal_loss
 from skena_baselines.training import Progress, Run, RunArgs, cli_main, open_demos
 from torch.nn import functional as F
 
@@ -61,6 +67,15 @@ VARIANTS = {
     "full": {"use_map": True, "use_dagp": True, "use_rgb": False},
 }
 """The model of each agent: ``skenavigator-depth``, ``-rgbd``, ``-map`` and ``skenavigator`` (full)."""
+TASK_V2 = {"heading_input": False, "distance_head": True, "goal_loss_metres": True}
+"""What ``--task-version 2`` sets on top of a variant's flags (issue 27): no heading input (task v2 gives none), the
+distance-to-goal head for STOP, DAGP's goal loss in metres (it matters only with DAGP)."""
+TASK_V2_MAP = {"map_size": 128, "map_cell": 0.25}
+"""And, where the variant has a map: 128 cells of 0.25 m (the same 16 m each way as task v1's 64 of 0.5 m, at
+cells fine enough for a doorway)."""
+TASK_V2_DAGP = {"map_explored": True, "dagp_marker_prior": False}
+"""And, where the variant has DAGP: the explored channel in the map's RMD tokens, no marker offset in its head."""
+TASK_VERSIONS = ("1", "2")
 START_ACTION = 4
 """The previous-action input at an episode's first step."""
 
@@ -78,7 +93,8 @@ class Args(RunArgs, EnvSpec):
     split: Split = Split.TRAIN
     """The split the envs play: train (the val splits are for evaluation only)."""
     task_version: str | None = "1"
-    """Task version of the training envs and demonstrations: 1, the start heading given (this model reads it)."""
+    """Task version of the training envs and demonstrations: 1, the start heading given (today's models read it),
+    or 2, no heading (the task-v2 architecture: no heading input, a distance head for STOP; module docstring)."""
     expert_labels: bool = True
     """The expert's action in every step's info: DAgger's labels and the paper reward's imitation term."""
     renderer: str = "fast"
@@ -131,6 +147,9 @@ class Args(RunArgs, EnvSpec):
     """Value loss weight."""
     goal_coef: float = 1.0
     """Weight of DAGP's goal loss (1.0 as published) in every phase."""
+    distance_coef: float = 1.0
+    """Weight of the distance head's loss (L1 on log(1 + d), d the geodesic distance in metres) in every phase;
+    only models with the distance head (task v2) have one."""
     weight_decay: float = 0.01
     """AdamW weight decay (as published)."""
     max_grad_norm: float = 0.5
@@ -142,9 +161,11 @@ class Args(RunArgs, EnvSpec):
         super().check()
         if self.variant not in VARIANTS:
             raise InvalidArgument(f"--variant {self.variant!r}; choose one of {', '.join(VARIANTS)}")
-        if self.task_version != "1":
-            raise InvalidArgument(f"--task-version {self.task_version}: this SkeNavigator reads the start heading, "
-                                  "so it trains on task v1 only; give --task-version 1")  # fmt: skip
+        if self.task_version not in TASK_VERSIONS:
+            raise InvalidArgument(f"--task-version {self.task_version}: SkeNavigator trains on task v1 (today's "
+                                  "models, which read the start heading) or v2 (no heading); give 1 or 2")  # fmt: skip
+        if self.distance_coef < 0:
+            raise InvalidArgument(f"--distance-coef {self.distance_coef}: give a weight of at least 0")
         if self.bc_updates > 0 and not self.demos:
             raise InvalidArgument("--bc-updates needs --demos DIR (collect them with `skena-bench demos collect`)")
         if self.num_envs % self.minibatches:
@@ -154,7 +175,16 @@ class Args(RunArgs, EnvSpec):
 
 
 def model_config(args: Args) -> ModelConfig:
-    return ModelConfig(**VARIANTS[args.variant])
+    """The network of the run: its variant's flags, and under task v2 the task-v2 architecture (``TASK_V2``; the
+    map's and DAGP's options only where the variant has a map, or DAGP)."""
+    flags: dict[str, Any] = dict(VARIANTS[args.variant])
+    if args.task_version == "2":
+        flags.update(TASK_V2)
+        if flags["use_map"]:
+            flags.update(TASK_V2_MAP)
+        if flags["use_dagp"]:
+            flags.update(TASK_V2_DAGP)
+    return ModelConfig(**flags)
 
 
 # -- observations as tensors ---------------------------------------------------------------------------------------
@@ -165,14 +195,17 @@ def map_config(config: ModelConfig) -> MapConfig:
     return MapConfig(size=config.map_size, cell=config.map_cell)
 
 
-def sketch_tensors(obs: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
-    """An env observation's sketch part as a batch of one (the sketch channels first)."""
-    return {
-        "sketch": torch.from_numpy(np.ascontiguousarray(obs["sketch"].transpose(2, 0, 1)))[None],
-        "sketch_start": torch.from_numpy(obs["sketch_start"])[None],
-        "sketch_goal": torch.from_numpy(obs["sketch_goal"])[None],
-        "sketch_heading": torch.from_numpy(obs["sketch_heading"])[None],
-    }
+def sketch_keys(config: ModelConfig) -> tuple[str, ...]:
+    """The sketch part of an observation the model reads: ``sketch_heading`` only with ``heading_input``."""
+    return ("sketch", "sketch_start", "sketch_goal") + (("sketch_heading",) if config.heading_input else ())
+
+
+def sketch_tensors(obs: dict[str, np.ndarray], config: ModelConfig) -> dict[str, torch.Tensor]:
+    """An env observation's sketch part the model reads, as a batch of one (the sketch channels first)."""
+    out = {"sketch": torch.from_numpy(np.ascontiguousarray(obs["sketch"].transpose(2, 0, 1)))[None]}
+    for key in sketch_keys(config)[1:]:
+        out[key] = torch.from_numpy(obs[key])[None]
+    return out
 
 
 def stack_codes(codes: list[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
@@ -205,15 +238,19 @@ class ImitationEpisode:
     action: np.ndarray  # (T,) the action taken (the previous-action input is built from it)
     expert: np.ndarray  # (T,) the label
     goal: np.ndarray  # (T, 2) start frame
-    sketch: dict[str, np.ndarray]  # sketch (3, S, S) uint8, sketch_start, sketch_goal, sketch_heading
+    sketch: dict[str, np.ndarray]  # sketch (3, S, S) uint8, sketch_start, sketch_goal (, sketch_heading: task v1)
     rgb: np.ndarray | None = None  # (T, 3, H, W) uint8 with the RGB-D variant
+    distance: np.ndarray | None = None  # (T,) float32 geodesic distance to the goal, metres; None in episodes of
+    # checkpoints older than the distance head (their distance loss is skipped)
 
 
 class DemoEpisodes:
     """Whole episodes of a demonstration collection at the model's sizes (read on demand)."""
 
-    def __init__(self, root: str, config: ModelConfig):
-        self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb, task_version="1")
+    def __init__(self, root: str, config: ModelConfig, task_version: str = "1"):
+        self.config = config
+        self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb,
+                               task_version=task_version)  # fmt: skip
         steps = [e["steps"] for e in self.data.episodes()]
         self.offsets = np.concatenate([[0], np.cumsum(steps)])
 
@@ -228,8 +265,9 @@ class DemoEpisodes:
             action=b["action"],
             expert=b["expert_action"],
             goal=b["goal"],
-            sketch={k: b[k][0] for k in ("sketch", "sketch_start", "sketch_goal", "sketch_heading")},
+            sketch={k: b[k][0] for k in sketch_keys(self.config)},  # task v2 stores a NaN heading: never read
             rgb=b.get("rgb"),
+            distance=b["distance"],
         )
 
 
@@ -277,8 +315,10 @@ def episode_maps(ep: ImitationEpisode, config: MapConfig) -> np.ndarray:
     return out
 
 
-def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float, stop_weight: float = 1.0):
-    """Cross-entropy against the expert's labels plus the goal loss, over whole episodes through the GRU."""
+def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float, stop_weight: float = 1.0,
+                   distance_coef: float = 1.0):  # fmt: skip
+    """Cross-entropy against the expert's labels plus the goal loss and, with the distance head, the distance loss
+    (over the episodes that recorded the distance), over whole episodes through the GRU."""
     config = net.config
     lengths = [len(e.depth_mm) for e in episodes]
     horizon, batch = max(lengths), len(episodes)
@@ -302,7 +342,8 @@ def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_
     padded[t_index, which] = inputs
     starts = torch.zeros(horizon, batch)
     starts[0] = 1.0
-    logits, _, _ = net.recurrent(padded, net.initial_state(batch), starts)
+    heads = net.heads(padded, net.initial_state(batch), starts)
+    logits = heads.logits
     labels = torch.from_numpy(np.concatenate([e.expert for e in episodes])).long()
     weight = torch.tensor([stop_weight, 1.0, 1.0, 1.0]) if stop_weight != 1.0 else None
     ce = F.cross_entropy(logits[t_index, which], labels, weight=weight)
@@ -311,9 +352,20 @@ def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_
     g_loss = torch.zeros(())
     if goal is not None:
         true_goal = torch.from_numpy(np.concatenate([e.goal for e in episodes]))
-        g_loss = goal_loss(goal, true_goal)
+        g_loss = goal_loss(goal, true_goal, metres=config.goal_loss_metres)
         loss = ce + goal_coef * g_loss
-    return loss, {"ce": ce.item(), "goal_loss": g_loss.item(), "accuracy": accuracy.item()}
+    stats = {"ce": ce.item(), "goal_loss": g_loss.item(), "accuracy": accuracy.item()}
+    if heads.distance is not None:
+        d_loss = torch.zeros(())
+        labelled = [e.distance is not None for e in episodes]
+        if any(labelled):
+            true = torch.from_numpy(np.concatenate([e.distance if e.distance is not None else np.zeros(len(e.pose))
+                                                    for e in episodes]).astype(np.float32))  # fmt: skip
+            mask = torch.cat([torch.full((n,), float(f)) for n, f in zip(lengths, labelled)]) * torch.isfinite(true)
+            d_loss = distance_loss(heads.distance[t_index, which], true.nan_to_num(posinf=0.0), mask)
+            loss = loss + distance_coef * d_loss
+        stats["distance_loss"] = d_loss.item()
+    return loss, stats
 
 
 # -- the env side -------------------------------------------------------------------------------------------------
@@ -376,10 +428,11 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
     """One episode driven by the policy (the expert's action with probability ``beta``), labelled by the expert."""
     config = net.config
     slot.reset(index)
-    code = net.encode_sketch(sketch_tensors(slot.obs))
-    sketch = {k: v[0].numpy() for k, v in sketch_tensors(slot.obs).items()}
+    code = net.encode_sketch(sketch_tensors(slot.obs, config))
+    sketch = {k: v[0].numpy() for k, v in sketch_tensors(slot.obs, config).items()}
     state = net.initial_state(1)
-    rows: dict[str, list] = {"depth": [], "pose": [], "action": [], "expert": [], "goal": [], "rgb": []}
+    rows: dict[str, list] = {"depth": [], "pose": [], "action": [], "expert": [], "goal": [], "rgb": [],
+                             "distance": []}  # fmt: skip
     for t in range(args.dagger_max_steps):
         inputs, _ = net.step_inputs(
             step_tensors([slot.obs], [slot.map], config), code, torch.tensor([slot.prev_action])
@@ -392,6 +445,7 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
         rows["pose"].append(slot.obs["pose"])
         rows["expert"].append(expert)
         rows["goal"].append(slot.info["goal"])
+        rows["distance"].append(slot.info["distance_to_goal"])  # the env's geodesic distance, metres
         if config.use_rgb:
             rows["rgb"].append(slot.obs["rgb"].transpose(2, 0, 1))
         rows["action"].append(action)
@@ -406,6 +460,7 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
         goal=np.stack(rows["goal"]).astype(np.float32),
         sketch=sketch,
         rgb=np.stack(rows["rgb"]) if config.use_rgb else None,
+        distance=np.asarray(rows["distance"], dtype=np.float32),
     ), slot.env.measure.result()
 
 
@@ -449,8 +504,10 @@ class RolloutEnvs:
 # -- the log and the curve -------------------------------------------------------------------------------------------
 
 LOG_FIELDS = ["phase", "update", "env_steps", "samples", "wall_s", "lr", "loss", "ce", "goal_loss", "accuracy",
-              "policy_loss", "value_loss", "entropy", "episodes", "success", "spl", "mean_reward"]  # fmt: skip
-"""The columns of ``log.csv``: one row per update (phase, counters, losses, episode stats)."""
+              "policy_loss", "value_loss", "entropy", "episodes", "success", "spl", "mean_reward",
+              "distance_loss"]  # fmt: skip
+"""The columns of ``log.csv``: one row per update (phase, counters, losses, episode stats); ``distance_loss`` is
+empty for a model without the distance head."""
 
 
 def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
@@ -469,12 +526,17 @@ def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
         axes[0].set_xlabel("update (BC, then DAgger)")
         axes[0].set_title("imitation: agreement with the expert")
         goal = [float(r["goal_loss"]) for r in imitation]
+        distance = [float(r["distance_loss"]) for r in imitation if r.get("distance_loss") not in ("", None)]
         if any(g > 0 for g in goal):
-            axes[1].plot(x, goal, lw=0.8, color="C1")
+            axes[1].plot(x, goal, lw=0.8, color="C1", label="DAGP goal loss")
             axes[1].set_yscale("log")
-            axes[1].set_title("DAGP goal loss ((m / 10)^2)")
+            axes[1].set_title("DAGP goal loss ((m / 10)^2; task v2: Huber, m)")
         else:
             axes[1].set_title("DAGP goal loss: no DAGP in this variant")
+        if len(distance) == len(x) and any(d > 0 for d in distance):
+            axes[1].plot(x, distance, lw=0.8, color="C2", label="distance loss (L1, log(1 + m))")
+            axes[1].set_yscale("log")
+            axes[1].legend(fontsize=8)
         axes[1].set_xlabel("update")
         dagger = [r for r in imitation if r["phase"] == "dagger" and r.get("episodes") not in ("", None)]
         if dagger:
@@ -522,10 +584,11 @@ def train(args: Args) -> Path:
     progress = run.progress
     config = model_config(args)
     net = SkeNavigatorNet(config)
-    demos = DemoEpisodes(args.demos, config) if args.demos else None
+    demos = DemoEpisodes(args.demos, config, str(args.task_version)) if args.demos else None
     dagger_episodes = DaggerEpisodes()
     run.resume(model=net, dagger_episodes=dagger_episodes)
-    print(f"SkeNavigator variant {args.variant}: {parameter_count(net):,} parameters; {progress.phase} update "
+    print(f"SkeNavigator variant {args.variant}, task v{args.task_version}: {parameter_count(net):,} parameters; "
+          f"{progress.phase} update "
           f"{progress.phase_update} ({progress.update} in all)", flush=True)  # fmt: skip
 
     if progress.phase == "bc":
@@ -544,8 +607,9 @@ def train(args: Args) -> Path:
         progress.phase = "done"
         run.save()
 
-    meta = {"variant": args.variant, "seed": args.seed, "updates": progress.update, "env_steps": progress.env_steps,
-            "samples": progress.samples, "wall_s": round(run.elapsed(), 1), "args": args.saved()}  # fmt: skip
+    meta = {"variant": args.variant, "task_version": args.task_version, "seed": args.seed, "updates": progress.update,
+            "env_steps": progress.env_steps, "samples": progress.samples, "wall_s": round(run.elapsed(), 1),
+            "args": args.saved()}  # fmt: skip
     model_path = run.write_model(config.to_dict(), net.state_dict(), meta, meta)
     plot_curve(run.log.rows, run.out / "curve.png")
     print(f"wrote {model_path} ({meta['updates']} updates, {meta['env_steps']} env steps, {meta['wall_s']:.0f} s)")
@@ -564,7 +628,7 @@ def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args
     run.track(optimizer=optimizer, schedule=schedule)
     while progress.phase_update < updates:
         batch = batches.draw(run.rng)
-        loss, stats = imitation_loss(net, batch, args.goal_coef, args.stop_weight)
+        loss, stats = imitation_loss(net, batch, args.goal_coef, args.stop_weight, args.distance_coef)
         optimizer.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm * 10)
@@ -578,8 +642,9 @@ def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args
                     wall_s=round(run.elapsed(), 1), lr=optimizer.param_groups[0]["lr"], loss=loss.item(), **stats,
                     **first)  # fmt: skip
         if progress.phase_update % 50 == 0:
+            distance = f"distance {stats['distance_loss']:.4f}  " if "distance_loss" in stats else ""
             print(f"{phase} {progress.phase_update}/{updates}  ce {stats['ce']:.3f}  acc {stats['accuracy']:.3f}  "
-                  f"goal {stats['goal_loss']:.4f}  {run.elapsed():.0f}s", flush=True)  # fmt: skip
+                  f"goal {stats['goal_loss']:.4f}  {distance}{run.elapsed():.0f}s", flush=True)  # fmt: skip
         run.tick()
     run.untrack("optimizer", "schedule")
 
@@ -638,12 +703,12 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
             uid_of = [0] * n
             for e, slot in enumerate(slots):
                 uid_of[e] = len(sketches)
-                sketches[uid_of[e]] = sketch_tensors(slot.obs)
+                sketches[uid_of[e]] = sketch_tensors(slot.obs, config)
             net.eval()
             with torch.no_grad():
                 codes = [net.encode_sketch(sketches[uid_of[e]]) for e in range(n)]
             buf: dict[str, list] = {k: [] for k in ("obs", "uid", "prev", "start", "action", "logprob", "value",
-                                                    "reward", "done", "goal")}  # fmt: skip
+                                                    "reward", "done", "goal", "distance")}  # fmt: skip
             initial_hidden = envs.hidden.clone()
             rewards_sum = 0.0
             with torch.no_grad():
@@ -662,6 +727,8 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                     buf["logprob"].append(dist.log_prob(action))
                     buf["value"].append(value[0])
                     buf["goal"].append(torch.from_numpy(np.stack([s.info["goal"] for s in slots])))
+                    # the distance head's label: the env's geodesic distance to the goal of the state observed
+                    buf["distance"].append(torch.tensor([float(s.info["distance_to_goal"]) for s in slots]))
                     reward_now, done_now = torch.zeros(n), torch.zeros(n)
                     for e, slot in enumerate(slots):
                         reward, done = slot.step(int(action[e]))
@@ -671,7 +738,7 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                             envs.ended.append((float(result["success"]), float(result["spl"])))
                             slot.reset(episode_indices(run.rng, 1, envs.train_size)[0])
                             uid_of[e] = len(sketches)
-                            sketches[uid_of[e]] = sketch_tensors(slot.obs)
+                            sketches[uid_of[e]] = sketch_tensors(slot.obs, config)
                             codes[e] = net.encode_sketch(sketches[uid_of[e]])
                     rewards_sum += float(reward_now.sum())
                     buf["reward"].append(reward_now)
@@ -697,10 +764,12 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
             net.train()
             old_logprob, actions = torch.stack(buf["logprob"]), torch.stack(buf["action"])
             step_starts, uids, prevs = torch.stack(buf["start"]), torch.stack(buf["uid"]), torch.stack(buf["prev"])
-            goals = torch.stack(buf["goal"])
+            goals, distances = torch.stack(buf["goal"]), torch.stack(buf["distance"])
             obs_all = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}  # (T, n, ...)
             envs_per_batch = n // args.minibatches
             stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "goal_loss": []}
+            if config.distance_head:
+                stats["distance_loss"] = []
             for _ in range(args.epochs):
                 order = torch.randperm(n)
                 for mb in range(args.minibatches):
@@ -711,7 +780,7 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                     obs_mb = {k: v[:, batch_envs].reshape(-1, *v.shape[2:]) for k, v in obs_all.items()}
                     inputs, goal = net.step_inputs(obs_mb, {k: v[inverse] for k, v in code.items()},
                                                    prevs[:, batch_envs].reshape(-1))  # fmt: skip
-                    logits, value, _ = net.recurrent(
+                    logits, value, _, distance = net.heads(
                         inputs.reshape(steps, len(batch_envs), -1), initial_hidden[:, batch_envs],
                         step_starts[:, batch_envs],
                     )  # fmt: skip
@@ -723,21 +792,27 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                     pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip_now, 1 + clip_now)).mean()
                     v_loss = 0.5 * (value - returns[:, batch_envs]).pow(2).mean()
                     entropy = dist.entropy().mean()
-                    g_loss = (goal_loss(goal, goals[:, batch_envs].reshape(-1, 2)) if goal is not None
-                              else torch.zeros(()))  # fmt: skip
+                    g_loss = (goal_loss(goal, goals[:, batch_envs].reshape(-1, 2), metres=config.goal_loss_metres)
+                              if goal is not None else torch.zeros(()))  # fmt: skip
+                    d_loss = torch.zeros(())
+                    if distance is not None:
+                        true = distances[:, batch_envs]
+                        d_loss = distance_loss(distance, true.nan_to_num(posinf=0.0), torch.isfinite(true).float())
                     actor_on = 0.0 if update <= args.critic_warmup else 1.0
                     loss = (
                         actor_on * (pg_loss - args.entropy_coef * entropy)
                         + args.value_coef * v_loss
                         + args.goal_coef * g_loss
+                        + args.distance_coef * d_loss
                     )
                     optimizer.zero_grad()
                     loss.backward()
                     torch.nn.utils.clip_grad_norm_(net.parameters(), args.max_grad_norm)
                     optimizer.step()
                     for k, v in (("policy_loss", pg_loss), ("value_loss", v_loss), ("entropy", entropy),
-                                 ("goal_loss", g_loss)):  # fmt: skip
-                        stats[k].append(v.item())
+                                 ("goal_loss", g_loss), ("distance_loss", d_loss)):  # fmt: skip
+                        if k in stats:
+                            stats[k].append(v.item())
             progress.phase_update = update
             progress.update += 1
             recent = envs.ended[-100:]
