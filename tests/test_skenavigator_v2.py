@@ -243,3 +243,16 @@ def test_a_checkpoint_without_the_new_keys_loads_with_the_old_behaviour():
     expected = torch.cat([obs["sketch_start"], obs["sketch_goal"], torch.sin(heading)[:, None],
                           torch.cos(heading)[:, None], turned, turned.norm(dim=1, keepdim=True)], 1)  # fmt: skip
     assert torch.equal(markers, expected) and np.isfinite(markers.numpy()).all()
+
+
+def test_the_probe_tunes_the_distance_stop_and_refuses_it_without_the_head(v2_run):
+    """``probe --rule distance:D`` plays train episodes with the distance head's STOP at D metres (a huge D stops at
+    the first step); a checkpoint without the head is refused with what to give instead."""
+    from skena_baselines.skenavigator.probe import probe
+
+    _, run = v2_run
+    scores = probe(str(run / "model.pt"), "full", "distance:1000", episodes=2)
+    assert scores["stopped"] == 1.0 and scores["steps"] == 1.0
+    shipped = Path(__file__).resolve().parents[1] / "baselines" / "skenavigator" / "weights" / "skenavigator.pt"
+    with pytest.raises(SystemExit, match="has no distance head"):
+        probe(str(shipped), "full", "distance:0.8", episodes=1)
