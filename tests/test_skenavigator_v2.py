@@ -126,6 +126,100 @@ def test_dagger_episodes_of_an_older_checkpoint_load_and_skip_the_distance_loss(
     assert without["ce"] == pytest.approx(labelled["ce"])
 
 
+def test_held_out_episodes_are_never_trained_on_and_their_metrics_are_logged(v2_demos, tmp_path):
+    """``--holdout-episodes 1``: BC draws only the first two of the three episodes, and the log's held-out columns
+    hold the accuracy, DAGP's goal error and the distance error of the third, as ``holdout_metrics`` computes them
+    (the same whatever the chunk size)."""
+    from skena_baselines.skenavigator.train import Batches, holdout_metrics
+
+    demos = DemoEpisodes(str(v2_demos), V2_CONFIG, "2", holdout=1)
+    assert (demos.trainable, list(demos.held_out())) == (2, [2])
+    drawn: list[int] = []
+
+    class Watched:
+        trainable = demos.trainable
+
+        def __len__(self) -> int:
+            return len(demos)
+
+        def __getitem__(self, i: int):
+            drawn.append(i)
+            return demos[i]
+
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        Batches(4, Watched()).draw(rng)  # type: ignore[arg-type]
+        Batches(4, Watched(), [demos[0]]).draw(rng)  # type: ignore[arg-type]
+    assert set(drawn) == {0, 1}
+
+    out = tmp_path / "run"
+    argv = ["--out", str(out), "--demos", str(v2_demos), "--task-version", "2", "--bc-updates", "2", "--bc-episodes",
+            "2", "--holdout-episodes", "1", "--holdout-every", "1"]  # fmt: skip
+    printed = trained_here(train_main, *argv)
+    assert "held out (1 episodes): accuracy" in printed
+    with (out / "log.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert [r["phase"] for r in rows] == ["bc", "bc"]
+    last = {k: float(v) for k, v in rows[-1].items() if k.startswith("holdout_") and v}
+    assert 0.0 <= last["holdout_accuracy"] <= 1.0 and last["holdout_goal_error_0"] > 0.0
+    assert last["holdout_distance_error"] > 0.0
+
+    net = SkeNavigatorNet(V2_CONFIG)
+    net.load_state_dict(torch.load(out / "model.pt", weights_only=True)["model"])
+    episodes = [demos[i] for i in range(3)]
+    whole, chunked = holdout_metrics(net, episodes, chunk=3), holdout_metrics(net, episodes, chunk=1)
+    assert whole.keys() == chunked.keys() and all(whole[k] == pytest.approx(chunked[k], abs=1e-5) for k in whole)
+    with torch.no_grad():
+        _, stats = imitation_loss(net.eval(), episodes, 1.0)
+    assert whole["holdout_accuracy"] == pytest.approx(stats["accuracy"], abs=1e-6)
+    held = holdout_metrics(net, [demos[2]])
+    assert held["holdout_accuracy"] == pytest.approx(last["holdout_accuracy"], abs=1e-5)
+
+
+def test_dagger_episodes_are_checkpointed_as_actions_and_replayed_bit_for_bit(tmp_path):
+    """A checkpoint holds DAgger's episodes as (index, actions), kilobytes where the frames take megabytes, and
+    ``rebuild`` replays them to the same frames, labels, distances and sketch."""
+    from skena_baselines.skenavigator.train import Args, Slot, dagger_episode, make_env
+
+    args = Args(out=str(tmp_path / "run"), task_version="2", dagger_max_steps=12)
+    torch.manual_seed(0)
+    net = SkeNavigatorNet(V2_CONFIG).eval()
+    aggregate = DaggerEpisodes()
+    with make_env(args, V2_CONFIG) as env, torch.no_grad():
+        slot = Slot(env, V2_CONFIG)
+        for index in (5, 17):
+            episode, _ = dagger_episode(net, slot, index, 0.5, np.random.default_rng(index), args)
+            aggregate.add(episode, index)
+        state = aggregate.state_dict()
+        assert state == {"replay": [(5, [int(a) for a in aggregate.episodes[0].action]),
+                                    (17, [int(a) for a in aggregate.episodes[1].action])]}  # fmt: skip
+        again = DaggerEpisodes()
+        again.load_state_dict(state)
+        assert again.pending and not again.episodes
+        assert again.rebuild(Slot(env, V2_CONFIG), V2_CONFIG) == 2 and not again.pending
+    for a, b in zip(aggregate.episodes, again.episodes, strict=True):
+        for name, value in vars(a).items():
+            other = getattr(b, name)
+            if isinstance(value, dict):
+                assert value.keys() == other.keys() and all(np.array_equal(value[k], other[k]) for k in value)
+            elif value is None:
+                assert other is None
+            else:
+                assert np.array_equal(value, other), name
+    assert again.state_dict() == state
+
+
+def test_holding_out_every_demonstration_is_refused(v2_demos, tmp_path):
+    from skena_bench.errors import InvalidArgument
+
+    with pytest.raises(InvalidArgument, match="have 3 episodes; hold out fewer"):
+        DemoEpisodes(str(v2_demos), V2_CONFIG, "2", holdout=3)
+    with pytest.raises(InvalidArgument, match="--holdout-episodes holds out demonstration episodes"):
+        from skena_baselines.skenavigator.train import Args
+
+        Args(out=str(tmp_path / "x"), holdout_episodes=5).check()
+
+
 # -- the network ----------------------------------------------------------------------------------------------------
 
 

@@ -44,6 +44,7 @@ at the end), ``model.json``, ``log.csv`` (one row per update) and ``curve.png``.
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -67,9 +68,11 @@ VARIANTS = {
     "full": {"use_map": True, "use_dagp": True, "use_rgb": False},
 }
 """The model of each agent: ``skenavigator-depth``, ``-rgbd``, ``-map`` and ``skenavigator`` (full)."""
-TASK_V2 = {"heading_input": False, "distance_head": True, "goal_loss_metres": True}
+TASK_V2 = {"heading_input": False, "distance_head": True, "goal_loss_metres": True, "cnn_features": 128}
 """What ``--task-version 2`` sets on top of a variant's flags (issue 27): no heading input (task v2 gives none), the
-distance-to-goal head for STOP, DAGP's goal loss in metres (it matters only with DAGP)."""
+distance-to-goal head for STOP, DAGP's goal loss in metres (it matters only with DAGP), and 128 features per CNN
+(not 256): the full model has 3.3 M parameters instead of 4.6 M, so a checkpoint with AdamW's state stays under the
+50 MB a committed checkpoint may take (40 MB), and an imitation update costs a third less on a CPU."""
 TASK_V2_MAP = {"map_size": 128, "map_cell": 0.25}
 """And, where the variant has a map: 128 cells of 0.25 m (the same 16 m each way as task v1's 64 of 0.5 m, at
 cells fine enough for a doorway)."""
@@ -109,6 +112,11 @@ class Args(RunArgs, EnvSpec):
     """BC updates on the demonstrations (one batch of whole episodes each)."""
     bc_episodes: int = 16
     """Episodes per BC (and DAgger) batch."""
+    holdout_episodes: int = 0
+    """The last this many demonstration episodes are never trained on: the held-out set whose action accuracy, DAGP
+    goal error and distance error are logged every ``holdout_every`` updates of BC and DAgger (``holdout_*``)."""
+    holdout_every: int = 250
+    """Updates between held-out evaluations (and one at the end of BC and of each DAgger round)."""
     stop_weight: float = 1.0
     """Weight of the STOP label in the imitation cross-entropy (STOP is one label per episode)."""
     bc_lr: float = 3e-4
@@ -166,6 +174,10 @@ class Args(RunArgs, EnvSpec):
                                   "models, which read the start heading) or v2 (no heading); give 1 or 2")  # fmt: skip
         if self.distance_coef < 0:
             raise InvalidArgument(f"--distance-coef {self.distance_coef}: give a weight of at least 0")
+        if self.holdout_episodes < 0 or self.holdout_every < 1:
+            raise InvalidArgument("--holdout-episodes must be at least 0 and --holdout-every at least 1")
+        if self.holdout_episodes and not self.demos:
+            raise InvalidArgument("--holdout-episodes holds out demonstration episodes: give --demos DIR")
         if self.bc_updates > 0 and not self.demos:
             raise InvalidArgument("--bc-updates needs --demos DIR (collect them with `skena-bench demos collect`)")
         if self.num_envs % self.minibatches:
@@ -247,15 +259,25 @@ class ImitationEpisode:
 class DemoEpisodes:
     """Whole episodes of a demonstration collection at the model's sizes (read on demand)."""
 
-    def __init__(self, root: str, config: ModelConfig, task_version: str = "1"):
+    def __init__(self, root: str, config: ModelConfig, task_version: str = "1", holdout: int = 0):
         self.config = config
         self.data = open_demos(root, config.resolution, config.sketch_size, rgb=config.use_rgb,
                                task_version=task_version)  # fmt: skip
         steps = [e["steps"] for e in self.data.episodes()]
         self.offsets = np.concatenate([[0], np.cumsum(steps)])
+        total = len(self.offsets) - 1
+        if not 0 <= holdout < total:
+            raise InvalidArgument(f"--holdout-episodes {holdout}: the demonstrations in {root} have {total} "
+                                  "episodes; hold out fewer, so that some remain to train on")  # fmt: skip
+        self.trainable = total - holdout
+        """Episodes ``0 .. trainable - 1`` are drawn for training; the rest are the held-out set."""
 
     def __len__(self) -> int:
         return len(self.offsets) - 1
+
+    def held_out(self) -> range:
+        """Indices of the held-out episodes (the last ``holdout``)."""
+        return range(self.trainable, len(self))
 
     def __getitem__(self, i: int) -> ImitationEpisode:
         b = self.data.numpy_batch(np.arange(self.offsets[i], self.offsets[i + 1]))
@@ -272,16 +294,41 @@ class DemoEpisodes:
 
 
 class DaggerEpisodes:
-    """Every episode DAgger has driven (and the expert labelled) so far; a part of the checkpoint."""
+    """Every episode DAgger has driven (and the expert labelled) so far; a part of the checkpoint.
+
+    The checkpoint holds each episode as its split index and the actions taken (a few kB, where the frames of 2,000
+    episodes take gigabytes): the env is deterministic, so ``rebuild`` replays them to the same frames, labels and
+    distances, bit for bit. A checkpoint of an older trainer holds the episodes' arrays; those load as they are."""
 
     def __init__(self) -> None:
         self.episodes: list[ImitationEpisode] = []
+        self.records: list[tuple[int, list[int]]] = []
+        """(split index, actions) of each episode, in order; empty where a checkpoint held the arrays."""
+        self.pending: list[tuple[int, list[int]]] = []
+        """Records loaded from a checkpoint and not yet replayed (``rebuild``)."""
 
-    def state_dict(self) -> list[dict[str, Any]]:
-        return [vars(e) for e in self.episodes]  # plain dicts: a checkpoint names no class of this file
+    def add(self, episode: ImitationEpisode, index: int) -> None:
+        self.episodes.append(episode)
+        self.records.append((index, [int(a) for a in episode.action]))
 
-    def load_state_dict(self, episodes: list[dict[str, Any]]) -> None:
-        self.episodes = [ImitationEpisode(**e) for e in episodes]
+    def state_dict(self) -> dict[str, Any] | list[dict[str, Any]]:
+        if len(self.records) == len(self.episodes) and not self.pending:
+            return {"replay": [(i, list(a)) for i, a in self.records]}
+        return [vars(e) for e in self.episodes]  # arrays loaded from an older checkpoint: kept as they came
+
+    def load_state_dict(self, state: dict[str, Any] | list[dict[str, Any]]) -> None:
+        if isinstance(state, dict):
+            self.episodes, self.records, self.pending = [], [], [(int(i), list(a)) for i, a in state["replay"]]
+        else:  # plain dicts: a checkpoint names no class of this file
+            self.episodes, self.records, self.pending = [ImitationEpisode(**e) for e in state], [], []
+
+    def rebuild(self, slot: Slot, config: ModelConfig) -> int:
+        """Replay the pending records in ``slot``'s env; returns how many episodes were replayed."""
+        count = len(self.pending)
+        for index, actions in self.pending:
+            self.add(replay_episode(slot, index, actions, config), index)
+        self.pending = []
+        return count
 
 
 @dataclass
@@ -296,11 +343,12 @@ class Batches:
     def draw(self, rng: np.random.Generator) -> list[ImitationEpisode]:
         if self.dagger is None:
             assert self.demos is not None
-            return [self.demos[int(i)] for i in rng.integers(0, len(self.demos), size=self.size)]
+            return [self.demos[int(i)] for i in rng.integers(0, self.demos.trainable, size=self.size)]
         half = self.size // 2 if self.demos is not None else 0
         picks = rng.integers(0, len(self.dagger), size=self.size - half)
         # A whole batch of demonstration indices is drawn and cut to half: the draws the shipped models were made with
-        demos = [self.demos[int(i)] for i in rng.integers(0, len(self.demos), size=self.size)[:half]] if half else []
+        demos = ([self.demos[int(i)] for i in rng.integers(0, self.demos.trainable, size=self.size)[:half]]
+                 if half else [])  # fmt: skip
         return demos + [self.dagger[int(i)] for i in picks]
 
 
@@ -315,10 +363,22 @@ def episode_maps(ep: ImitationEpisode, config: MapConfig) -> np.ndarray:
     return out
 
 
-def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float, stop_weight: float = 1.0,
-                   distance_coef: float = 1.0):  # fmt: skip
-    """Cross-entropy against the expert's labels plus the goal loss and, with the distance head, the distance loss
-    (over the episodes that recorded the distance), over whole episodes through the GRU."""
+@dataclass
+class ImitationOutputs:
+    """The network's outputs over a batch of whole episodes, one row per step (episode after episode)."""
+
+    logits: torch.Tensor  # (N, 4)
+    labels: torch.Tensor  # (N,) the expert's actions
+    goal: torch.Tensor | None  # (N, 2) DAGP's goal, start frame; None without DAGP
+    true_goal: torch.Tensor  # (N, 2)
+    distance: torch.Tensor | None  # (N,) the distance head's metres; None without the head
+    true_distance: torch.Tensor | None  # (N,) geodesic metres (NaN where unknown); None if no episode recorded it
+    step: torch.Tensor  # (N,) the step's index in its episode
+    lengths: list[int]
+
+
+def imitation_forward(net: SkeNavigatorNet, episodes: list[ImitationEpisode]) -> ImitationOutputs:
+    """Whole episodes through the encoders, DAGP and the GRU, as the agent plays them step by step."""
     config = net.config
     lengths = [len(e.depth_mm) for e in episodes]
     horizon, batch = max(lengths), len(episodes)
@@ -343,29 +403,105 @@ def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_
     starts = torch.zeros(horizon, batch)
     starts[0] = 1.0
     heads = net.heads(padded, net.initial_state(batch), starts)
-    logits = heads.logits
-    labels = torch.from_numpy(np.concatenate([e.expert for e in episodes])).long()
+    true_distance = None
+    if any(e.distance is not None for e in episodes):
+        true_distance = torch.from_numpy(np.concatenate([
+            e.distance if e.distance is not None else np.full(len(e.pose), np.nan) for e in episodes
+        ]).astype(np.float32))  # fmt: skip
+    return ImitationOutputs(
+        logits=heads.logits[t_index, which],
+        labels=torch.from_numpy(np.concatenate([e.expert for e in episodes])).long(),
+        goal=goal,
+        true_goal=torch.from_numpy(np.concatenate([e.goal for e in episodes])),
+        distance=None if heads.distance is None else heads.distance[t_index, which],
+        true_distance=true_distance,
+        step=t_index,
+        lengths=lengths,
+    )
+
+
+def imitation_loss(net: SkeNavigatorNet, episodes: list[ImitationEpisode], goal_coef: float, stop_weight: float = 1.0,
+                   distance_coef: float = 1.0):  # fmt: skip
+    """Cross-entropy against the expert's labels plus the goal loss and, with the distance head, the distance loss
+    (over the episodes that recorded the distance), over whole episodes through the GRU."""
+    out = imitation_forward(net, episodes)
     weight = torch.tensor([stop_weight, 1.0, 1.0, 1.0]) if stop_weight != 1.0 else None
-    ce = F.cross_entropy(logits[t_index, which], labels, weight=weight)
-    accuracy = (logits[t_index, which].argmax(1) == labels).float().mean()
+    ce = F.cross_entropy(out.logits, out.labels, weight=weight)
+    accuracy = (out.logits.argmax(1) == out.labels).float().mean()
     loss = ce
     g_loss = torch.zeros(())
-    if goal is not None:
-        true_goal = torch.from_numpy(np.concatenate([e.goal for e in episodes]))
-        g_loss = goal_loss(goal, true_goal, metres=config.goal_loss_metres)
+    if out.goal is not None:
+        g_loss = goal_loss(out.goal, out.true_goal, metres=net.config.goal_loss_metres)
         loss = ce + goal_coef * g_loss
     stats = {"ce": ce.item(), "goal_loss": g_loss.item(), "accuracy": accuracy.item()}
-    if heads.distance is not None:
+    if out.distance is not None:
         d_loss = torch.zeros(())
-        labelled = [e.distance is not None for e in episodes]
-        if any(labelled):
-            true = torch.from_numpy(np.concatenate([e.distance if e.distance is not None else np.zeros(len(e.pose))
-                                                    for e in episodes]).astype(np.float32))  # fmt: skip
-            mask = torch.cat([torch.full((n,), float(f)) for n, f in zip(lengths, labelled)]) * torch.isfinite(true)
-            d_loss = distance_loss(heads.distance[t_index, which], true.nan_to_num(posinf=0.0), mask)
+        if out.true_distance is not None:
+            true = out.true_distance
+            mask = torch.isfinite(true).float()
+            d_loss = distance_loss(out.distance, true.nan_to_num(nan=0.0, posinf=0.0), mask)
             loss = loss + distance_coef * d_loss
         stats["distance_loss"] = d_loss.item()
     return loss, stats
+
+
+HOLDOUT_FIELDS = ["holdout_accuracy", "holdout_move_accuracy", "holdout_stop_recall", "holdout_goal_error_0",
+                  "holdout_goal_error_25", "holdout_goal_error_50", "holdout_goal_error_mean",
+                  "holdout_distance_error"]  # fmt: skip
+"""The held-out columns of ``log.csv`` (filled in the rows of the updates after which the held-out set was
+evaluated): action accuracy over every step (argmax against the expert), over the move steps only, the share of the
+expert's STOP steps the argmax calls STOP, DAGP's mean goal error (metres) at steps 0, 25 and 50 (over the episodes
+that long) and over every step, and the distance head's mean absolute error (metres)."""
+
+
+def holdout_metrics(net: SkeNavigatorNet, episodes: list[ImitationEpisode], chunk: int = 16) -> dict[str, float]:
+    """The ``HOLDOUT_FIELDS`` of ``net`` on ``episodes`` (in chunks of ``chunk`` episodes, no gradients)."""
+    was_training = net.training
+    net.eval()
+    parts = []
+    with torch.no_grad():
+        for i in range(0, len(episodes), chunk):
+            parts.append(imitation_forward(net, episodes[i : i + chunk]))
+    net.train(was_training)
+    logits = torch.cat([p.logits for p in parts])
+    labels = torch.cat([p.labels for p in parts])
+    step = torch.cat([p.step for p in parts])
+    right = logits.argmax(1) == labels
+    stop = labels == 0
+    row: dict[str, float] = {
+        "holdout_accuracy": right.float().mean().item(),
+        "holdout_move_accuracy": right[~stop].float().mean().item(),
+        "holdout_stop_recall": right[stop].float().mean().item() if stop.any() else float("nan"),
+    }
+    if parts[0].goal is not None:
+        error = torch.cat([(p.goal - p.true_goal).norm(dim=-1) for p in parts])
+        for t in (0, 25, 50):
+            at = step == t
+            row[f"holdout_goal_error_{t}"] = error[at].mean().item() if at.any() else float("nan")
+        row["holdout_goal_error_mean"] = error.mean().item()
+    if parts[0].distance is not None and all(p.true_distance is not None for p in parts):
+        predicted = torch.cat([p.distance for p in parts])
+        true = torch.cat([p.true_distance for p in parts])
+        known = torch.isfinite(true)
+        row["holdout_distance_error"] = (predicted[known] - true[known]).abs().mean().item()
+    return row
+
+
+class HeldOut:
+    """The held-out demonstration episodes, loaded once, and when to evaluate them."""
+
+    def __init__(self, demos: DemoEpisodes | None, every: int):
+        self.episodes = [demos[i] for i in demos.held_out()] if demos is not None else []
+        self.every = every
+
+    def due(self, phase_update: int, updates: int) -> bool:
+        return bool(self.episodes) and (phase_update % self.every == 0 or phase_update == updates)
+
+    def evaluate(self, net: SkeNavigatorNet) -> dict[str, float]:
+        row = holdout_metrics(net, self.episodes)
+        shown = "  ".join(f"{k.removeprefix('holdout_')} {v:.3f}" for k, v in row.items())
+        print(f"held out ({len(self.episodes)} episodes): {shown}", flush=True)
+        return row
 
 
 # -- the env side -------------------------------------------------------------------------------------------------
@@ -424,15 +560,47 @@ def train_size(env) -> int:
     return int(env.dataset.manifest.splits["train"].episodes)
 
 
+class EpisodeRows:
+    """The arrays of an ``ImitationEpisode`` as the steps come: each step's observation and labels before its
+    action."""
+
+    def __init__(self, slot: Slot, config: ModelConfig):
+        self.config = config
+        self.sketch = {k: v[0].numpy() for k, v in sketch_tensors(slot.obs, config).items()}
+        self.rows: dict[str, list] = {k: [] for k in ("depth", "pose", "action", "expert", "goal", "rgb", "distance")}
+
+    def add(self, slot: Slot, action: int) -> None:
+        rows = self.rows
+        rows["depth"].append(slot.obs["depth"][..., 0])
+        rows["pose"].append(slot.obs["pose"])
+        rows["expert"].append(int(slot.info["expert_action"]))
+        rows["goal"].append(slot.info["goal"])
+        rows["distance"].append(slot.info["distance_to_goal"])  # the env's geodesic distance, metres
+        if self.config.use_rgb:
+            rows["rgb"].append(slot.obs["rgb"].transpose(2, 0, 1))
+        rows["action"].append(action)
+
+    def episode(self) -> ImitationEpisode:
+        rows = self.rows
+        return ImitationEpisode(
+            depth_mm=np.rint(np.stack(rows["depth"]) * 1000.0).astype(np.uint16),
+            pose=np.stack(rows["pose"]).astype(np.float32),
+            action=np.asarray(rows["action"], dtype=np.int64),
+            expert=np.asarray(rows["expert"], dtype=np.int64),
+            goal=np.stack(rows["goal"]).astype(np.float32),
+            sketch=self.sketch,
+            rgb=np.stack(rows["rgb"]) if self.config.use_rgb else None,
+            distance=np.asarray(rows["distance"], dtype=np.float32),
+        )
+
+
 def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rng: np.random.Generator, args: Args):
     """One episode driven by the policy (the expert's action with probability ``beta``), labelled by the expert."""
     config = net.config
     slot.reset(index)
     code = net.encode_sketch(sketch_tensors(slot.obs, config))
-    sketch = {k: v[0].numpy() for k, v in sketch_tensors(slot.obs, config).items()}
+    rows = EpisodeRows(slot, config)
     state = net.initial_state(1)
-    rows: dict[str, list] = {"depth": [], "pose": [], "action": [], "expert": [], "goal": [], "rgb": [],
-                             "distance": []}  # fmt: skip
     for t in range(args.dagger_max_steps):
         inputs, _ = net.step_inputs(
             step_tensors([slot.obs], [slot.map], config), code, torch.tensor([slot.prev_action])
@@ -441,27 +609,21 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
         expert = int(slot.info["expert_action"])
         policy = int(torch.distributions.Categorical(logits=logits[0, 0]).sample())
         action = expert if rng.random() < beta else policy
-        rows["depth"].append(slot.obs["depth"][..., 0])
-        rows["pose"].append(slot.obs["pose"])
-        rows["expert"].append(expert)
-        rows["goal"].append(slot.info["goal"])
-        rows["distance"].append(slot.info["distance_to_goal"])  # the env's geodesic distance, metres
-        if config.use_rgb:
-            rows["rgb"].append(slot.obs["rgb"].transpose(2, 0, 1))
-        rows["action"].append(action)
+        rows.add(slot, action)
         _, done = slot.step(action)
         if done:
             break
-    return ImitationEpisode(
-        depth_mm=np.rint(np.stack(rows["depth"]) * 1000.0).astype(np.uint16),
-        pose=np.stack(rows["pose"]).astype(np.float32),
-        action=np.asarray(rows["action"], dtype=np.int64),
-        expert=np.asarray(rows["expert"], dtype=np.int64),
-        goal=np.stack(rows["goal"]).astype(np.float32),
-        sketch=sketch,
-        rgb=np.stack(rows["rgb"]) if config.use_rgb else None,
-        distance=np.asarray(rows["distance"], dtype=np.float32),
-    ), slot.env.measure.result()
+    return rows.episode(), slot.env.measure.result()
+
+
+def replay_episode(slot: Slot, index: int, actions: list[int], config: ModelConfig) -> ImitationEpisode:
+    """The ``ImitationEpisode`` of episode ``index`` played with ``actions`` (a DAgger episode of a checkpoint)."""
+    slot.reset(index)
+    rows = EpisodeRows(slot, config)
+    for action in actions:
+        rows.add(slot, action)
+        slot.step(action)
+    return rows.episode()
 
 
 class RolloutEnvs:
@@ -505,9 +667,9 @@ class RolloutEnvs:
 
 LOG_FIELDS = ["phase", "update", "env_steps", "samples", "wall_s", "lr", "loss", "ce", "goal_loss", "accuracy",
               "policy_loss", "value_loss", "entropy", "episodes", "success", "spl", "mean_reward",
-              "distance_loss"]  # fmt: skip
+              "distance_loss", *HOLDOUT_FIELDS]  # fmt: skip
 """The columns of ``log.csv``: one row per update (phase, counters, losses, episode stats); ``distance_loss`` is
-empty for a model without the distance head."""
+empty for a model without the distance head, the held-out columns except where the held-out set was evaluated."""
 
 
 def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
@@ -538,6 +700,17 @@ def plot_curve(rows: list[dict[str, Any]], path: Path) -> None:
             axes[1].set_yscale("log")
             axes[1].legend(fontsize=8)
         axes[1].set_xlabel("update")
+        held = [r for r in imitation if r.get("holdout_accuracy") not in ("", None)]
+        if held:
+            hx = [int(r["update"]) for r in held]
+            axes[0].plot(hx, [float(r["holdout_accuracy"]) for r in held], "s-", ms=3, color="k",
+                         label="action accuracy (held-out episodes)")  # fmt: skip
+            if held[0].get("holdout_goal_error_0") not in ("", None):
+                axes[1].plot(hx, [float(r["holdout_goal_error_0"]) for r in held], "s-", ms=3, color="C4",
+                             label="held-out DAGP goal error at step 0 (m)")  # fmt: skip
+                axes[1].plot(hx, [float(r["holdout_goal_error_mean"]) for r in held], "^-", ms=3, color="C5",
+                             label="held-out DAGP goal error, every step (m)")  # fmt: skip
+                axes[1].legend(fontsize=8)
         dagger = [r for r in imitation if r["phase"] == "dagger" and r.get("episodes") not in ("", None)]
         if dagger:
             axes[0].plot([int(r["update"]) for r in dagger], [float(r["success"]) for r in dagger], "o-",
@@ -584,21 +757,27 @@ def train(args: Args) -> Path:
     progress = run.progress
     config = model_config(args)
     net = SkeNavigatorNet(config)
-    demos = DemoEpisodes(args.demos, config, str(args.task_version)) if args.demos else None
+    demos = DemoEpisodes(args.demos, config, str(args.task_version), args.holdout_episodes) if args.demos else None
+    held_out = HeldOut(demos if args.holdout_episodes else None, args.holdout_every)
     dagger_episodes = DaggerEpisodes()
     run.resume(model=net, dagger_episodes=dagger_episodes)
+    if dagger_episodes.pending:
+        with make_env(args, config) as env:
+            started = time.monotonic()
+            replayed = dagger_episodes.rebuild(Slot(env, config), config)
+            print(f"replayed the checkpoint's {replayed} DAgger episodes in {time.monotonic() - started:.0f} s")
     print(f"SkeNavigator variant {args.variant}, task v{args.task_version}: {parameter_count(net):,} parameters; "
           f"{progress.phase} update "
           f"{progress.phase_update} ({progress.update} in all)", flush=True)  # fmt: skip
 
     if progress.phase == "bc":
         if args.bc_updates:
-            behaviour_cloning(run, net, args, Batches(args.bc_episodes, demos), args.bc_updates, "bc")
+            behaviour_cloning(run, net, args, Batches(args.bc_episodes, demos), args.bc_updates, "bc", held_out)
         progress.phase, progress.phase_update = "dagger", 0
         run.save()
     if progress.phase == "dagger":
         if args.dagger_rounds:
-            dagger(run, net, args, demos, dagger_episodes)
+            dagger(run, net, args, demos, dagger_episodes, held_out)
         progress.phase, progress.phase_update = "ppo", 0
         run.save()
     if progress.phase == "ppo":
@@ -617,9 +796,11 @@ def train(args: Args) -> Path:
 
 
 def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, batches: Batches,
-                      updates: int, phase: str, first_row: dict[str, Any] | None = None) -> None:  # fmt: skip
+                      updates: int, phase: str, held_out: HeldOut,
+                      first_row: dict[str, Any] | None = None) -> None:  # fmt: skip
     """Phase 1, and the training of each DAgger round: ``updates`` updates of the imitation loss on batches of whole
-    episodes, AdamW with its learning rate cosine-decayed to a tenth. ``first_row`` joins the first update's row."""
+    episodes, AdamW with its learning rate cosine-decayed to a tenth. ``first_row`` joins the first update's row;
+    the held-out set's metrics join the rows of the updates where it is due."""
     progress = run.progress
     optimizer = torch.optim.AdamW(net.parameters(), lr=args.bc_lr, weight_decay=args.weight_decay)
     schedule = torch.optim.lr_scheduler.LambdaLR(
@@ -638,6 +819,8 @@ def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args
         progress.update += 1
         progress.samples += sum(len(e.depth_mm) for e in batch)
         first = first_row if first_row and progress.phase_update == 1 else {}
+        if held_out.due(progress.phase_update, updates):
+            first = {**first, **held_out.evaluate(net)}
         run.log.add(phase=phase, update=progress.update, env_steps=progress.env_steps, samples=progress.samples,
                     wall_s=round(run.elapsed(), 1), lr=optimizer.param_groups[0]["lr"], loss=loss.item(), **stats,
                     **first)  # fmt: skip
@@ -650,7 +833,7 @@ def behaviour_cloning(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args
 
 
 def dagger(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, demos: DemoEpisodes | None,
-           aggregate: DaggerEpisodes) -> None:  # fmt: skip
+           aggregate: DaggerEpisodes, held_out: HeldOut) -> None:  # fmt: skip
     """Phase 2: each round, the policy drives ``dagger_episodes`` episodes (the expert's action taken with
     probability ``beta``, halved every round), the expert labels every step, and BC trains on the demonstrations
     and every DAgger episode so far."""
@@ -664,7 +847,7 @@ def dagger(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, dem
                 with torch.no_grad():
                     for index in episode_indices(run.rng, args.dagger_episodes, train_size(env)):
                         episode, result = dagger_episode(net, slot, index, beta, run.rng, args)
-                        aggregate.episodes.append(episode)
+                        aggregate.add(episode, index)
                         results.append(result)
                         progress.env_steps += len(episode.depth_mm)
                 net.train()
@@ -676,7 +859,7 @@ def dagger(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args, dem
                 progress.last_dagger = {"episodes": len(results), "success": success, "spl": spl}
                 run.save()
             batches = Batches(args.bc_episodes, demos, aggregate.episodes)
-            behaviour_cloning(run, net, args, batches, args.dagger_updates, "dagger", progress.last_dagger)
+            behaviour_cloning(run, net, args, batches, args.dagger_updates, "dagger", held_out, progress.last_dagger)
             progress.dagger_round, progress.dagger_collected, progress.phase_update = r + 1, False, 0
             run.save()
 
