@@ -2,7 +2,8 @@
 # Issue 26: every shipped agent re-run on the embedded sor-procedural-v3 (all 400 episodes of each val split).
 #   task v2 (the paper's, markers only; leaderboard/results/v3/): random, oracle, sketchnav and its sketch-shuffle
 #   control; task v1 (the heading arrow drawn at load; leaderboard/results/v3-task1/): skenavigator and flodiff
-#   (their weights were trained with the heading, so they play task v1 only) and sketchnav beside them.
+#   (their weights were trained with the heading, so they play task v1 only), SkeNavigator's ablations and its
+#   sketch-shuffle control, and sketchnav, random and oracle beside them.
 # Each run is timed; the times of the committed runs are in leaderboard/run_v3.log. Rerun to resume: a finished
 # file is kept, --resume continues a killed run. Then: skena-bench leaderboard leaderboard/results --out leaderboard --html
 cd "$(dirname "$0")/.."
@@ -28,5 +29,11 @@ for split in $SPLITS; do run $V1/flodiff_$split.json --agent flodiff --split $sp
 for split in $SPLITS; do
   for agent in random oracle; do
     run $V1/${agent}_$split.json --agent $agent --split $split --renderer fast --task-version 1
+  done
+done
+for split in $SPLITS; do
+  run $V1/skenavigator_${split}_sketch-shuffle.json --agent skenavigator --split $split --task-version 1 --sketch-shuffle
+  for agent in skenavigator-depth skenavigator-map skenavigator-rgbd; do
+    run $V1/${agent}_$split.json --agent $agent --split $split --task-version 1
   done
 done

@@ -249,7 +249,10 @@ def test_the_leaderboard_page_holds_the_csv_rows_and_sorts(tmp_path, browser):
 
     assert main(["leaderboard", str(ROOT / "leaderboard" / "results"), "--out", str(tmp_path), "--html"]) == 0
     rows = list(csv.DictReader((tmp_path / "leaderboard.csv").open(newline="")))
-    ranked = [r for r in rows if r["status"] == "ranked"]
+    # the page's first table is the newest task and dataset's (task v2 on sor-procedural-v3); each has its own
+    first = rows[0]["task_version"], rows[0]["dataset_version"]
+    ranked = [r for r in rows if r["status"] == "ranked" and (r["task_version"], r["dataset_version"]) == first]
+    assert first == ("2", "sor-procedural-v3") and len(ranked) == 3
     page = new_page(browser)
     page.goto((tmp_path / "leaderboard.html").as_uri())
     table = page.locator("table.sortable").first
@@ -266,5 +269,5 @@ def test_the_leaderboard_page_holds_the_csv_rows_and_sorts(tmp_path, browser):
     header.click()  # descending
     values = [float(v) for v in table.locator(f"tbody tr td:nth-child({column + 1})").all_text_contents()]
     assert values == sorted(values, reverse=True)
-    assert page.locator("svg[aria-label^='SR and SPL on']").count() == 4
+    assert page.locator("svg[aria-label^='SR and SPL on']").count() == 4 * 3  # four splits, three tables
     page.close()

@@ -258,7 +258,10 @@ def test_a_schema_2_file_is_migrated_and_listed_unverified(tmp_path):
 def test_the_committed_results_pass_every_check():
     runs = runs_table([RESULTS])
     assert set(runs["status"]) <= {"ranked", "sketch-shuffle control", "partial"}
-    assert runs["used"].all() and (runs["status"] == "ranked").sum() == 32  # 8 agents x 4 splits
+    assert runs["used"].all()
+    ranked = runs[runs["status"] == "ranked"].groupby(["task_version", "dataset_version"]).size().to_dict()
+    # task v2 on v3: random, oracle, sketchnav; task v1 on v3 and on v2: 8 agents each; 4 splits every one
+    assert ranked == {("2", "sor-procedural-v3"): 12, ("1", "sor-procedural-v3"): 32, ("1", "sor-procedural-v2"): 32}
     partial = runs[runs["status"] == "partial"]
     assert all(partial["sketch_shuffle"]) and set(partial["agent"]) == {"flodiff"}  # its 50-episode controls
 

@@ -173,3 +173,19 @@ def test_eval_on_the_v2_dataset_plays_task_v1_and_says_so(tmp_path, capsys):
     assert "sor-procedural-v2 is a task v1 dataset, so this run plays task v1" in capsys.readouterr().err
     data = json.loads(out.read_text())
     assert data["task"]["version"] == "1" and data["dataset"]["version"] == "sor-procedural-v2"
+
+
+def test_reproduce_replays_each_row_on_its_own_dataset(monkeypatch):
+    """Rows on the default dataset and on sor-procedural-v2 side by side: each replay is given its row's --data
+    (None for the default; pandas turns that None into NaN once a name is in the column)."""
+    import pandas as pd
+
+    from skena_bench.eval import leaderboard
+
+    # runs_table's data column: NaN for the default dataset beside a name (what broke `--reproduce` once)
+    runs = pd.DataFrame({"used": [True, True], "status": [leaderboard.RANKED] * 2, "results": [{"a": 1}, {"b": 2}],
+                         "data": [float("nan"), "sor-procedural-v2"]})  # fmt: skip
+    given = []
+    monkeypatch.setattr(leaderboard, "reproduce_run", lambda r, k, data, timeout: given.append(data) or "verified")
+    assert list(leaderboard.reproduce_rows(runs, 2)) == ["verified", "verified"]
+    assert given == [None, "sor-procedural-v2"]

@@ -665,7 +665,8 @@ def reproduce_rows(runs: pd.DataFrame, k: int, timeout: float = REPRODUCE_TIMEOU
     if k <= 0 or runs.empty:
         return outcome
     for i, row in runs[runs["used"] & runs["status"].isin([RANKED, HUMAN])].iterrows():
-        outcome[i] = reproduce_run(row["results"], k, row["data"], timeout)
+        data = row["data"] if isinstance(row["data"], str) else None  # beside names pandas holds None as NaN
+        outcome[i] = reproduce_run(row["results"], k, data, timeout)
     return outcome
 
 
