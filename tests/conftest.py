@@ -34,6 +34,7 @@ TIERS: dict[str, set[str]] = {
         "test_skenavigator.py",
         "test_skenavigator_v2.py",
         "test_flodiff.py",
+        "test_flodiff_v2.py",
         "test_sb3.py::test_ppo_learns_saves_loads_and_predicts",
     },
     "ray": {"test_ray_backend.py"},

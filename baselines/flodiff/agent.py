@@ -26,6 +26,9 @@ diffusion step's part (kept per step; ``FloDiffNet.sample``). Outputs differ fro
 its episodes were re-run; its agent time per step in 16 slots is about two thirds of version 1's
 (``benchmarks/bench_agent_batch.py``).
 
+Task versions: a checkpoint with ``heading_input`` (the shipped one) plays task v1 and reads ``sketch_heading``; one
+trained with ``--task-version 2`` plays task v2 and never reads it (``task_versions`` follows the checkpoint).
+
 ``trace()`` gives the distance head's estimate per step, for the runner's ``--record``.
 """
 
@@ -141,8 +144,9 @@ class FloDiffAgent:
     name = "flodiff"
     version = "2"
     privileged = False
-    task_versions = ("1",)
-    """Trained on task v1's observations: it reads ``sketch_heading``, which task v2 does not give."""
+    task_versions: tuple[str, ...] = ("1",)
+    """The task versions it plays; set per instance from the checkpoint's config: ("1",) for a model that reads
+    ``sketch_heading`` (``heading_input``: the shipped one), which task v2 does not give, else ("2",)."""
     replan_every = 4
     """Steps a plan is followed before the next one is sampled."""
     reach = 0.2
@@ -171,6 +175,7 @@ class FloDiffAgent:
         self.config = config
         self.resolution = config.resolution
         self.sketch_size = config.sketch_size
+        self.task_versions = (config.task_version,)
         self._torch = torch
         self.net = net.make_rowwise()
         self._frame_tokens = Traced(self.net.encoder, "frame_tokens")
@@ -242,13 +247,13 @@ class FloDiffAgent:
         return self.net.condition_from_tokens(torch.stack(windows), batch, self._from_tokens)
 
     def _sketch(self, view: dict[str, Any]) -> dict[str, Any]:
-        """A slot's sketch and markers as tensors, rows of one."""
+        """A slot's sketch and markers as tensors, rows of one (``sketch_heading`` only with ``heading_input``)."""
         torch = self._torch
+        keys = ("sketch_start", "sketch_goal") + (("sketch_heading",) if self.config.heading_input else ())
         return {
             "sketch": torch.from_numpy(np.ascontiguousarray(view["sketch"].transpose(2, 0, 1)))[None],
-            **{key: torch.from_numpy(np.asarray(view[key], np.float32).reshape(1, -1))
-               for key in ("sketch_start", "sketch_goal", "sketch_heading")},
-        }  # fmt: skip
+            **{key: torch.from_numpy(np.asarray(view[key], np.float32).reshape(1, -1)) for key in keys},
+        }
 
     def _replan(self, slots: list[Slot], condition, poses: list[np.ndarray]) -> None:
         """New plans for ``slots``, sampled together, each with its own generator (what it would draw alone)."""

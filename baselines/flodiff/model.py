@@ -7,7 +7,8 @@ floor plan; SkeNa's paper feeds it the sketch in the floor plan's place. As here
   EfficientNet-B0 per frame; on this CPU a quarter-width NatureCNN, ``skena_bench.torch_layers.small_cnn``), one
   token each; the sketch stacked with the current frame (resized to the sketch) through a second CNN, one token;
   one token of the odometry pose and the sketch's markers (start, goal, start heading, and the goal in the start
-  arrow's axes).
+  arrow's axes; without ``heading_input``, task v2's markers only: start, goal, and the goal from the start in the
+  sketch's image axes with its length).
   A small transformer fuses the tokens (with a learned position embedding per slot) and their mean is the condition.
 - **Noise prediction.** A 1-D U-Net over ``horizon`` future 2-D waypoints in the agent's frame (x forward, y left,
   divided by ``waypoint_scale``), every residual block FiLM-conditioned on the condition and the diffusion step
@@ -29,7 +30,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import torch
-from skena_baselines.common import sketch_to_start_frame
+from skena_baselines.common import sketch_relative_to_start, sketch_to_start_frame
 from skena_baselines.rowwise import RowGemm, onednn, row_gemm, rowwise
 from torch import nn
 from torch.nn import functional as F
@@ -38,8 +39,12 @@ from skena_bench.errors import InvalidArgument
 from skena_bench.torch_layers import small_cnn
 
 VECTOR = 12
-"""Width of the pose-and-markers input: pose (x, y over pose_scale, sin and cos yaw), start and goal markers,
-sin and cos of the start heading, the goal in the start arrow's axes (sketch units)."""
+"""Width of the pose-and-markers input with ``heading_input`` (task v1): pose (x, y over pose_scale, sin and cos
+yaw), start and goal markers, sin and cos of the start heading, the goal in the start arrow's axes (sketch units).
+Without the heading it is ``VECTOR_NO_HEADING`` (``vector_width(config)``)."""
+VECTOR_NO_HEADING = 11
+"""Width of the pose-and-markers input without ``heading_input`` (task v2): pose, start and goal markers, the goal
+from the start in the sketch's image axes (x right, y down; sketch units) and its length."""
 
 
 @dataclass(frozen=True)
@@ -79,6 +84,10 @@ class FloDiffConfig:
     """Depth divisor (the camera's far clip)."""
     pose_scale: float = 10.0
     """Odometry metres that count as 1 in the pose input."""
+    heading_input: bool = True
+    """Read the start heading (``sketch_heading``, task v1; the shipped checkpoint, whose config lacks the key). False
+    (task v2, which gives none): nothing reads it, and the markers go in as ``VECTOR_NO_HEADING`` numbers, not
+    turned into the start arrow's axes."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "unet_dims", tuple(int(d) for d in self.unet_dims))  # a list, read back from a file
@@ -90,6 +99,16 @@ class FloDiffConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(self).items()}
+
+    @property
+    def task_version(self) -> str:
+        """The task version a model of this config plays and is trained on: "1" with ``heading_input``, else "2"."""
+        return "1" if self.heading_input else "2"
+
+
+def vector_width(config: FloDiffConfig) -> int:
+    """Width of the pose-and-markers input for ``config`` (with or without the heading)."""
+    return VECTOR if config.heading_input else VECTOR_NO_HEADING
 
 
 def scheduler(config: FloDiffConfig):
@@ -104,23 +123,22 @@ def scheduler(config: FloDiffConfig):
     )
 
 
-def condition_vector(pose, sketch_start, sketch_goal, sketch_heading, pose_scale: float) -> torch.Tensor:
-    """(B, VECTOR): the odometry pose and the sketch's markers, as the condition encoder reads them."""
+def condition_vector(
+    pose: torch.Tensor,
+    sketch_start: torch.Tensor,
+    sketch_goal: torch.Tensor,
+    sketch_heading: torch.Tensor | None,
+    pose_scale: float,
+) -> torch.Tensor:
+    """(B, VECTOR) with a ``sketch_heading`` (B, 1), else (B, VECTOR_NO_HEADING): the odometry pose and the sketch's
+    markers, as the condition encoder reads them. ``sketch_heading`` None: the heading-free markers of task v2."""
+    pose_part = [pose[:, :2] / pose_scale, torch.sin(pose[:, 2:3]), torch.cos(pose[:, 2:3]), sketch_start, sketch_goal]
+    if sketch_heading is None:
+        from_start = sketch_relative_to_start(sketch_goal[:, None], sketch_start)[:, 0]
+        return torch.cat([*pose_part, from_start, from_start.norm(dim=1, keepdim=True)], dim=1)
     heading = sketch_heading.reshape(-1)
     goal_axes = sketch_to_start_frame(sketch_goal[:, None], sketch_start, heading)[:, 0]
-    return torch.cat(
-        [
-            pose[:, :2] / pose_scale,
-            torch.sin(pose[:, 2:3]),
-            torch.cos(pose[:, 2:3]),
-            sketch_start,
-            sketch_goal,
-            torch.sin(heading)[:, None],
-            torch.cos(heading)[:, None],
-            goal_axes,
-        ],
-        dim=1,
-    )
+    return torch.cat([*pose_part, torch.sin(heading)[:, None], torch.cos(heading)[:, None], goal_axes], dim=1)
 
 
 class ConditionEncoder(nn.Module):
@@ -132,7 +150,8 @@ class ConditionEncoder(nn.Module):
         self.config = c
         self.frame = small_cnn(1, c.resolution, c.token_dim)
         self.sketch = small_cnn(4, c.sketch_size, c.token_dim)
-        self.vector = nn.Sequential(nn.Linear(VECTOR, c.token_dim), nn.ReLU(), nn.Linear(c.token_dim, c.token_dim))
+        width = vector_width(c)
+        self.vector = nn.Sequential(nn.Linear(width, c.token_dim), nn.ReLU(), nn.Linear(c.token_dim, c.token_dim))
         self.position = nn.Parameter(torch.randn(c.context + 3, c.token_dim) * 0.02)
         layer = nn.TransformerEncoderLayer(
             c.token_dim, c.heads, dim_feedforward=2 * c.token_dim, dropout=0.0, batch_first=True, norm_first=True
@@ -140,7 +159,8 @@ class ConditionEncoder(nn.Module):
         self.fuse = nn.TransformerEncoder(layer, c.layers, enable_nested_tensor=False)
 
     def forward(self, depth: torch.Tensor, sketch: torch.Tensor, vector: torch.Tensor) -> torch.Tensor:
-        """``depth`` (B, context + 1, H, W) metres, oldest first; ``sketch`` (B, 3, S, S) uint8; ``vector`` (B, 12)."""
+        """``depth`` (B, context + 1, H, W) metres, oldest first; ``sketch`` (B, 3, S, S) uint8; ``vector``
+        (B, ``vector_width``)."""
         b, frames = depth.shape[:2]
         tokens = self.frame_tokens(depth.reshape(b * frames, *depth.shape[2:])).reshape(b, frames, -1)
         return self.from_tokens(tokens, depth[:, -1], sketch, vector)
@@ -297,7 +317,8 @@ class FloDiffNet(nn.Module):
         )
 
     def condition(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
-        """The condition of a batch: ``depth`` (B, context + 1, H, W), ``sketch``, ``pose`` and the markers."""
+        """The condition of a batch: ``depth`` (B, context + 1, H, W), ``sketch``, ``pose`` and the markers
+        (``sketch_start``, ``sketch_goal`` and, with ``heading_input`` only, ``sketch_heading``)."""
         return self.encoder(batch["depth"], batch["sketch"], self._vector(batch))
 
     def condition_from_tokens(self, tokens: torch.Tensor, batch: dict[str, torch.Tensor], from_tokens=None):
@@ -310,9 +331,13 @@ class FloDiffNet(nn.Module):
 
     def _vector(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         c = self.config
-        return condition_vector(
-            batch["pose"], batch["sketch_start"], batch["sketch_goal"], batch["sketch_heading"], c.pose_scale
-        )
+        heading = None
+        if c.heading_input:
+            if "sketch_heading" not in batch:
+                raise ValueError("this FloDiff reads the start heading (heading_input, task v1) and the observation "
+                                 "has no sketch_heading: play it under --task-version 1")  # fmt: skip
+            heading = batch["sketch_heading"]
+        return condition_vector(batch["pose"], batch["sketch_start"], batch["sketch_goal"], heading, c.pose_scale)
 
     def make_rowwise(self) -> FloDiffNet:
         """This net with the layers of its sketch CNN, pose-and-markers MLP, U-Net and distance head swapped in place

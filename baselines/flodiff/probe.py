@@ -4,7 +4,8 @@
 
 The agent STOPs when its distance head's estimate is at most ``--stop-distance`` metres. Episodes are train
 indices ``--first`` .. ``--first + episodes - 1`` (50000 on: past the demonstration episodes), each reset with its
-index as the seed. Prints SR, SPL, steps, DTG and the fraction of episodes that called STOP.
+index as the seed, under the checkpoint's task version (task v2 for one trained with ``--task-version 2``). Prints
+SR, SPL, steps, DTG and the fraction of episodes that called STOP.
 """
 
 from __future__ import annotations

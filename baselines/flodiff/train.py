@@ -14,6 +14,10 @@ The last ``holdout`` episodes of the collection (train-split episodes too) are n
 ``eval_every`` updates the EMA model's noise loss (at fixed noise and steps) and its distance error on them are
 logged, which is the curve to read for over-fitting.
 
+Task versions (``--task-version``): 1 (the default; the shipped model) trains a model that reads the start heading
+(``sketch_heading``) on task v1's demonstrations; 2 (the paper's task: the start and goal markers only) one without
+the heading input (``TASK_V2``) on demonstrations collected with ``skena-bench demos collect --task-version 2``.
+
 Resume: ``checkpoint.pt`` (every ``checkpoint_minutes``) holds the weights, the EMA, the optimiser and its
 schedule, every generator and the log so far; ``--resume`` continues a killed run exactly (the same final weights as
 a run never stopped).
@@ -36,7 +40,12 @@ from skena_baselines.flodiff.model import FloDiffConfig, FloDiffNet, scheduler
 from skena_baselines.training import Progress, Run, RunArgs, cli_main, open_demos
 from torch.nn import functional as F
 
+from skena_bench.config import TASK_VERSIONS
 from skena_bench.errors import InvalidArgument, UserError
+
+TASK_V2 = {"heading_input": False}
+"""What ``--task-version 2`` sets in the model's config: no heading input (task v2 gives none; the markers go in
+without it, ``FloDiffConfig.heading_input``)."""
 
 
 @dataclass(frozen=True)
@@ -44,7 +53,11 @@ class Args(RunArgs):
     """Every setting of a training run (``--help`` lists them; ``RunArgs`` has those of every trainer)."""
 
     demos: str
-    """Expert demonstrations (a `skena-bench demos collect` directory at 64 px depth and 128 px sketches)."""
+    """Expert demonstrations (a `skena-bench demos collect` directory at 64 px depth and 128 px sketches, collected
+    under the run's task version)."""
+    task_version: str = "1"
+    """Task version of the model and its demonstrations: 1, the start heading given (the shipped model reads it), or
+    2, the markers only (no heading input)."""
     updates: int = 20000
     """Optimiser updates."""
     batch_size: int = 64
@@ -81,10 +94,16 @@ class Args(RunArgs):
             raise InvalidArgument(f"--alpha {self.alpha}; give a weight in [0, 1]")
         if self.holdout < 0 or self.context < 0:
             raise InvalidArgument("--holdout and --context must not be negative")
+        if self.task_version not in TASK_VERSIONS:
+            raise InvalidArgument(f"--task-version {self.task_version}: FloDiff trains on task v1 (the start "
+                                  "heading given, as the shipped model reads it) or v2 (the markers only); give 1 "
+                                  "or 2")  # fmt: skip
 
 
 def model_config(args: Args) -> FloDiffConfig:
-    return FloDiffConfig(context=args.context, horizon=args.horizon, waypoint_stride=args.waypoint_stride)
+    """The network of the run: its sizes, and under task v2 no heading input (``TASK_V2``)."""
+    flags = TASK_V2 if args.task_version == "2" else {}
+    return FloDiffConfig(context=args.context, horizon=args.horizon, waypoint_stride=args.waypoint_stride, **flags)
 
 
 # -- the demonstrations as windows -----------------------------------------------------------------------------------
@@ -98,10 +117,13 @@ class Windows:
     repeated before the episode's start), the pose, the sketch and markers, the waypoints (the positions at steps
     ``t + k * stride``, k = 1..horizon, held at the episode's last position after its end, in the frame of the
     agent at ``t``, divided by ``waypoint_scale`` and clipped to [-1, 1]) and the geodesic distance.
+
+    The demonstrations must be of the task version the model is for (``FloDiffConfig.task_version``); without
+    ``heading_input`` the heading (NaN in task v2's demonstrations) is neither kept nor in a batch.
     """
 
     def __init__(self, root: str, config: FloDiffConfig, chunk: int = 20000):
-        data = open_demos(root, config.resolution, config.sketch_size)
+        data = open_demos(root, config.resolution, config.sketch_size, task_version=config.task_version)
         self.config = config
         n = len(data)
         steps = [e["steps"] for e in data.episodes()]
@@ -120,9 +142,8 @@ class Windows:
             self.distance[lo : lo + len(b["pose"])] = b["distance"]
         sketches = data.episode_sketches()
         self.sketch = sketches["sketch"]
-        self.markers = np.concatenate(  # start (2), goal (2), heading
-            [sketches["sketch_start"], sketches["sketch_goal"], sketches["sketch_heading"]], axis=1
-        )
+        keys = ("sketch_start", "sketch_goal") + (("sketch_heading",) if config.heading_input else ())
+        self.markers = np.concatenate([sketches[k] for k in keys], axis=1)  # start (2), goal (2) (, heading: task v1)
         self.episode = np.repeat(np.arange(e), steps)
 
     @property
@@ -145,16 +166,18 @@ class Windows:
         ahead = np.stack([cos * d[..., 0] + sin * d[..., 1], -sin * d[..., 0] + cos * d[..., 1]], axis=-1)
         waypoints = np.clip(ahead / c.waypoint_scale, -1.0, 1.0).astype(np.float32)
         markers = self.markers[ep]
-        return {
+        batch = {
             "depth": torch.from_numpy(self.depth_mm[past].astype(np.float32) / 1000.0),
             "sketch": torch.from_numpy(self.sketch[ep]),
             "pose": torch.from_numpy(here),
             "sketch_start": torch.from_numpy(markers[:, 0:2]),
             "sketch_goal": torch.from_numpy(markers[:, 2:4]),
-            "sketch_heading": torch.from_numpy(markers[:, 4:5]),
             "waypoints": torch.from_numpy(waypoints),
             "distance": torch.from_numpy(self.distance[idx]),
         }
+        if c.heading_input:
+            batch["sketch_heading"] = torch.from_numpy(markers[:, 4:5])
+        return batch
 
 
 # -- the loss --------------------------------------------------------------------------------------------------------
@@ -257,8 +280,8 @@ def train(args: Args) -> Path:
     ema = EMAModel(net.parameters(), power=args.ema_power)
     ema_net = FloDiffNet(config)  # the EMA's weights, for the held-out losses and the agent's file
     run.resume(model=net, ema=ema, optimizer=optimizer, lr_schedule=lr_schedule)
-    print(f"FloDiff: {parameter_count(net):,} parameters; {len(train_idx):,} training windows from "
-          f"{data.episodes - args.holdout} episodes, {len(held.steps) if held else 0} held-out",
+    print(f"FloDiff, task v{args.task_version}: {parameter_count(net):,} parameters; {len(train_idx):,} training "
+          f"windows from {data.episodes - args.holdout} episodes, {len(held.steps) if held else 0} held-out",
           flush=True)  # fmt: skip
 
     net.train()
@@ -293,8 +316,8 @@ def train(args: Args) -> Path:
     run.save()
 
     ema.copy_to(ema_net.parameters())
-    meta = {"seed": args.seed, "updates": progress.update, "samples": progress.samples,
-            "wall_s": round(run.elapsed(), 1), "demos": str(args.demos),
+    meta = {"task_version": args.task_version, "seed": args.seed, "updates": progress.update,
+            "samples": progress.samples, "wall_s": round(run.elapsed(), 1), "demos": str(args.demos),
             "demos_settings": json.loads((Path(args.demos) / "index.json").read_text())["settings"]}  # fmt: skip
     model_path = run.write_model(config.to_dict(), ema_net.state_dict(), meta,
                                  {"args": args.saved(), "config": config.to_dict(), **meta})  # fmt: skip
