@@ -209,6 +209,34 @@ def test_dagger_episodes_are_checkpointed_as_actions_and_replayed_bit_for_bit(tm
     assert again.state_dict() == state
 
 
+def test_rollouts_stop_by_the_distance_head_and_sample_only_the_moves():
+    """DAgger's and PPO's policy plays as the agent does: STOP exactly where the predicted distance is at most the
+    threshold (log-probability 0, not the policy's choice), a move from the moves' probabilities elsewhere, the same
+    draws whichever rows stop; without the head, the whole policy is sampled."""
+    from skena_baselines.skenavigator.train import rollout_action
+
+    logits = torch.tensor([[9.0, 0.0, 0.0, 0.0], [9.0, 0.0, 5.0, 0.0], [-9.0, 1.0, 1.0, 1.0], [0.0, 0.0, 0.0, 7.0]])
+    distance = torch.tensor([0.5, 3.0, 0.8, 0.81])
+    torch.manual_seed(0)
+    action, logprob, chosen = rollout_action(logits, distance, 0.8)
+    assert action[0] == 0 and action[2] == 0 and action[1] != 0 and action[3] != 0  # STOP iff distance <= 0.8
+    assert chosen.tolist() == [0.0, 1.0, 0.0, 1.0] and logprob[0] == 0 and logprob[2] == 0
+    moves = torch.log_softmax(logits[:, 1:], dim=1)
+    assert torch.allclose(logprob[[1, 3]], moves[[1, 3], action[[1, 3]] - 1], atol=1e-6)
+    torch.manual_seed(0)
+    far, _, _ = rollout_action(logits, torch.full((4,), 50.0), 0.8)
+    assert torch.equal(far[[1, 3]], action[[1, 3]])  # the same draws whichever rows stop
+    counts = torch.zeros(4)
+    for seed in range(300):
+        torch.manual_seed(seed)
+        counts[rollout_action(logits[1:2], torch.tensor([3.0]), 0.8)[0][0]] += 1
+    assert counts[0] == 0 and counts[2] > 250  # the STOP logit of 9 is never sampled; TURN_LEFT's 5 dominates
+    torch.manual_seed(0)
+    whole, whole_logprob, ones = rollout_action(logits, None, 0.8)
+    assert ones.tolist() == [1.0] * 4
+    assert torch.allclose(whole_logprob, torch.log_softmax(logits, 1)[range(4), whole], atol=1e-6)
+
+
 def test_holding_out_every_demonstration_is_refused(v2_demos, tmp_path):
     from skena_bench.errors import InvalidArgument
 

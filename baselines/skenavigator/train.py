@@ -131,6 +131,10 @@ class Args(RunArgs, EnvSpec):
     """Probability of executing the expert's action in the first DAgger round (halved every round)."""
     dagger_max_steps: int = 250
     """DAgger episodes are cut after this many steps (a lost policy teaches little after that)."""
+    rollout_stop_distance: float = 0.8
+    """With the distance head (task v2): DAgger's and PPO's policy STOPs when the head predicts the goal at most
+    this near (metres) and samples among the three moves otherwise, as the agent plays; PPO's probabilities are
+    then the moves' (``rollout_action``)."""
     total_steps: int = 0
     """PPO env steps (0: no PPO)."""
     num_envs: int = 4
@@ -172,6 +176,8 @@ class Args(RunArgs, EnvSpec):
         if self.task_version not in TASK_VERSIONS:
             raise InvalidArgument(f"--task-version {self.task_version}: SkeNavigator trains on task v1 (today's "
                                   "models, which read the start heading) or v2 (no heading); give 1 or 2")  # fmt: skip
+        if not self.rollout_stop_distance >= 0:
+            raise InvalidArgument(f"--rollout-stop-distance {self.rollout_stop_distance}: give metres, at least 0")
         if self.distance_coef < 0:
             raise InvalidArgument(f"--distance-coef {self.distance_coef}: give a weight of at least 0")
         if self.holdout_episodes < 0 or self.holdout_every < 1:
@@ -560,6 +566,26 @@ def train_size(env) -> int:
     return int(env.dataset.manifest.splits["train"].episodes)
 
 
+def rollout_action(logits: torch.Tensor, distance: torch.Tensor | None, stop_distance: float):
+    """The actions a rollout takes from ``logits`` (B, 4): (actions (B,), their log-probabilities (B,), and which
+    steps the policy chose (B,) float, 1 where it did).
+
+    Without the distance head (``distance`` None) every action is sampled from the whole policy. With it, as the
+    agent plays: STOP where the predicted distance (B,) is at most ``stop_distance`` (decided, not sampled: log
+    probability 0, not the policy's), else a move sampled from the three moves' probabilities. The moves are drawn
+    for every row either way, so the generator's draws do not depend on which rows stop."""
+    if distance is None:
+        dist = torch.distributions.Categorical(logits=logits)
+        action = dist.sample()
+        return action, dist.log_prob(action), torch.ones(len(action))
+    moves = torch.distributions.Categorical(logits=logits[:, 1:])
+    move = moves.sample()
+    stop = distance <= stop_distance
+    action = torch.where(stop, torch.zeros_like(move), move + 1)
+    logprob = torch.where(stop, torch.zeros(()), moves.log_prob(move))
+    return action, logprob, (~stop).float()
+
+
 class EpisodeRows:
     """The arrays of an ``ImitationEpisode`` as the steps come: each step's observation and labels before its
     action."""
@@ -605,9 +631,11 @@ def dagger_episode(net: SkeNavigatorNet, slot: Slot, index: int, beta: float, rn
         inputs, _ = net.step_inputs(
             step_tensors([slot.obs], [slot.map], config), code, torch.tensor([slot.prev_action])
         )
-        logits, _, state = net.recurrent(inputs[None], state, torch.tensor([[1.0 if t == 0 else 0.0]]))
+        heads = net.heads(inputs[None], state, torch.tensor([[1.0 if t == 0 else 0.0]]))
+        state = heads.state
         expert = int(slot.info["expert_action"])
-        policy = int(torch.distributions.Categorical(logits=logits[0, 0]).sample())
+        distance = None if heads.distance is None else heads.distance[0]
+        policy = int(rollout_action(heads.logits[0], distance, args.rollout_stop_distance)[0][0])
         action = expert if rng.random() < beta else policy
         rows.add(slot, action)
         _, done = slot.step(action)
@@ -891,7 +919,7 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
             with torch.no_grad():
                 codes = [net.encode_sketch(sketches[uid_of[e]]) for e in range(n)]
             buf: dict[str, list] = {k: [] for k in ("obs", "uid", "prev", "start", "action", "logprob", "value",
-                                                    "reward", "done", "goal", "distance")}  # fmt: skip
+                                                    "reward", "done", "goal", "distance", "chosen")}  # fmt: skip
             initial_hidden = envs.hidden.clone()
             rewards_sum = 0.0
             with torch.no_grad():
@@ -899,15 +927,17 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                     obs = step_tensors([s.obs for s in slots], [s.map for s in slots], config)
                     prev = torch.tensor([s.prev_action for s in slots])
                     inputs, _ = net.step_inputs(obs, stack_codes(codes), prev)
-                    logits, value, envs.hidden = net.recurrent(inputs[None], envs.hidden, envs.starts[None])
-                    dist = torch.distributions.Categorical(logits=logits[0])
-                    action = dist.sample()
+                    heads = net.heads(inputs[None], envs.hidden, envs.starts[None])
+                    value, envs.hidden = heads.values, heads.state
+                    predicted = None if heads.distance is None else heads.distance[0]
+                    action, logprob, chosen = rollout_action(heads.logits[0], predicted, args.rollout_stop_distance)
                     buf["obs"].append(obs)
                     buf["uid"].append(torch.tensor(uid_of))
                     buf["prev"].append(prev)
                     buf["start"].append(envs.starts.clone())
                     buf["action"].append(action)
-                    buf["logprob"].append(dist.log_prob(action))
+                    buf["logprob"].append(logprob)
+                    buf["chosen"].append(chosen)
                     buf["value"].append(value[0])
                     buf["goal"].append(torch.from_numpy(np.stack([s.info["goal"] for s in slots])))
                     # the distance head's label: the env's geodesic distance to the goal of the state observed
@@ -947,7 +977,7 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
             net.train()
             old_logprob, actions = torch.stack(buf["logprob"]), torch.stack(buf["action"])
             step_starts, uids, prevs = torch.stack(buf["start"]), torch.stack(buf["uid"]), torch.stack(buf["prev"])
-            goals, distances = torch.stack(buf["goal"]), torch.stack(buf["distance"])
+            goals, distances, chosen_all = (torch.stack(buf[k]) for k in ("goal", "distance", "chosen"))
             obs_all = {k: torch.stack([o[k] for o in buf["obs"]]) for k in buf["obs"][0]}  # (T, n, ...)
             envs_per_batch = n // args.minibatches
             stats: dict[str, list[float]] = {"policy_loss": [], "value_loss": [], "entropy": [], "goal_loss": []}
@@ -967,14 +997,21 @@ def ppo(run: Run[SkeNavigatorProgress], net: SkeNavigatorNet, args: Args) -> Non
                         inputs.reshape(steps, len(batch_envs), -1), initial_hidden[:, batch_envs],
                         step_starts[:, batch_envs],
                     )  # fmt: skip
-                    dist = torch.distributions.Categorical(logits=logits)
-                    logprob = dist.log_prob(actions[:, batch_envs])
+                    taken = actions[:, batch_envs]
+                    if distance is None:
+                        dist = torch.distributions.Categorical(logits=logits)
+                        logprob = dist.log_prob(taken)
+                    else:  # the moves' policy; the distance head's STOPs are not the policy's (rollout_action)
+                        dist = torch.distributions.Categorical(logits=logits[..., 1:])
+                        logprob = dist.log_prob((taken - 1).clamp(min=0))
+                    chosen = chosen_all[:, batch_envs]
                     ratio = (logprob - old_logprob[:, batch_envs]).exp()
                     adv = advantages[:, batch_envs]
                     adv = (adv - adv.mean()) / (adv.std() + 1e-8)
-                    pg_loss = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip_now, 1 + clip_now)).mean()
+                    clipped = torch.max(-adv * ratio, -adv * ratio.clamp(1 - clip_now, 1 + clip_now))
+                    pg_loss = (clipped * chosen).sum() / chosen.sum().clamp(min=1.0)
                     v_loss = 0.5 * (value - returns[:, batch_envs]).pow(2).mean()
-                    entropy = dist.entropy().mean()
+                    entropy = (dist.entropy() * chosen).sum() / chosen.sum().clamp(min=1.0)
                     g_loss = (goal_loss(goal, goals[:, batch_envs].reshape(-1, 2), metres=config.goal_loss_metres)
                               if goal is not None else torch.zeros(()))  # fmt: skip
                     d_loss = torch.zeros(())
