@@ -237,6 +237,30 @@ def test_rollouts_stop_by_the_distance_head_and_sample_only_the_moves():
     assert torch.allclose(whole_logprob, torch.log_softmax(logits, 1)[range(4), whole], atol=1e-6)
 
 
+def test_a_snapshot_rewrites_the_log_as_the_checkpoint_holds_it(v2_run, tmp_path):
+    """A killed run's log may hold rows after its last checkpoint; the snapshot keeps the checkpoint's rows (what
+    ``--resume`` continues from) and draws their curve; no checkpoint: a clear error."""
+    import shutil
+
+    from skena_baselines.skenavigator.snapshot import main as snapshot_main
+    from skena_baselines.skenavigator.snapshot import snapshot
+
+    from skena_bench.errors import UserError
+
+    _, out = v2_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    kept = (run / "log.csv").read_text()
+    with (run / "log.csv").open("a") as f:
+        f.write("bc,999,0,0,0,0,0,0,0,0\n")
+    (run / "curve.png").unlink()
+    assert snapshot_main([str(run)]) == 0
+    assert (run / "log.csv").read_text() == kept and (run / "curve.png").stat().st_size > 0
+    assert snapshot(run)["phase"] == "done"
+    with pytest.raises(UserError, match="no checkpoint; give the --out directory"):
+        snapshot(tmp_path)
+
+
 def test_holding_out_every_demonstration_is_refused(v2_demos, tmp_path):
     from skena_bench.errors import InvalidArgument
 
