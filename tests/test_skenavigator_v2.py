@@ -175,6 +175,13 @@ def test_held_out_episodes_are_never_trained_on_and_their_metrics_are_logged(v2_
     held = holdout_metrics(net, [demos[2]])
     assert held["holdout_accuracy"] == pytest.approx(last["holdout_accuracy"], abs=1e-5)
 
+    from skena_baselines.skenavigator.heldout import by_step
+
+    rows = by_step(out)  # the checkpoint on its held-out episode, by band of steps
+    assert rows[-1]["steps"] == "all" and rows[-1]["count"] == len(demos[2].expert)
+    assert rows[-1]["accuracy"] == pytest.approx(last["holdout_accuracy"], abs=1e-5)
+    assert sum(r["count"] for r in rows[:-1]) == rows[-1]["count"]
+
 
 def test_dagger_episodes_are_checkpointed_as_actions_and_replayed_bit_for_bit(tmp_path):
     """A checkpoint holds DAgger's episodes as (index, actions), kilobytes where the frames take megabytes, and
@@ -259,6 +266,10 @@ def test_a_snapshot_rewrites_the_log_as_the_checkpoint_holds_it(v2_run, tmp_path
     assert snapshot(run)["phase"] == "done"
     with pytest.raises(UserError, match="no checkpoint; give the --out directory"):
         snapshot(tmp_path)
+    from skena_baselines.skenavigator.heldout import by_step
+
+    with pytest.raises(UserError, match="trained without --holdout-episodes"):
+        by_step(run)
 
 
 def test_holding_out_every_demonstration_is_refused(v2_demos, tmp_path):
