@@ -17,6 +17,7 @@ from skena_baselines.flodiff.train import main as train_main
 
 from tests.training_fixtures import (
     FLODIFF_TINY,
+    collect_v2_demos,
     run_main,
     tiny_run_fixture,  # noqa: F401 (the fixture tiny_run)
     trained_here,
@@ -29,12 +30,7 @@ V2_CONFIG = FloDiffConfig(**TASK_V2)
 @pytest.fixture(scope="module")
 def v2_demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Three train episodes of demonstrations under task v2 (no heading: NaN in the store)."""
-    from skena_bench.cli import main
-
-    demos = tmp_path_factory.mktemp("flodiff-v2-demos") / "demos"
-    argv = ["demos", "collect", "--episodes", "3", "--out", str(demos), "--sketch-size", "128", "--task-version", "2"]
-    assert main([*argv, "--quiet"]) == 0
-    return demos
+    return collect_v2_demos(tmp_path_factory.mktemp("flodiff-v2-demos") / "demos")
 
 
 @pytest.fixture(scope="module")

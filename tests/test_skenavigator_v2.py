@@ -24,7 +24,7 @@ from skena_baselines.skenavigator.train import (
 )
 from skena_baselines.skenavigator.train import main as train_main
 
-from tests.training_fixtures import SKENAVIGATOR_TINY, trained_here
+from tests.training_fixtures import SKENAVIGATOR_TINY, collect_v2_demos, trained_here
 
 V2_CONFIG = ModelConfig(**TASK_V2, **TASK_V2_MAP, **TASK_V2_DAGP)
 """The full model as ``--task-version 2`` builds it."""
@@ -35,12 +35,7 @@ NEW_KEYS = ("heading_input", "map_explored", "dagp_marker_prior", "distance_head
 @pytest.fixture(scope="module")
 def v2_demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Three train episodes of demonstrations under task v2 (no heading; ``distance`` per step)."""
-    from skena_bench.cli import main
-
-    demos = tmp_path_factory.mktemp("skenavigator-v2-demos") / "demos"
-    argv = ["demos", "collect", "--episodes", "3", "--out", str(demos), "--sketch-size", "128", "--task-version", "2"]
-    assert main([*argv, "--quiet"]) == 0
-    return demos
+    return collect_v2_demos(tmp_path_factory.mktemp("skenavigator-v2-demos") / "demos")
 
 
 @pytest.fixture(scope="module")

@@ -147,3 +147,13 @@ class TinyRun:
 def tiny_run_fixture(tmp_path_factory: pytest.TempPathFactory) -> TinyRun:
     """The session's ``TinyRun``: demonstrations and tiny runs made once, when a test first asks for them."""
     return TinyRun(tmp_path_factory.mktemp("tiny-run"))
+
+
+def collect_v2_demos(demos: Path) -> Path:
+    """Three train episodes of demonstrations under task v2 at ``demos`` (no heading: NaN in the store; ``distance``
+    per step), as the task-v2 trainers' tests use them."""
+    from skena_bench.cli import main
+
+    argv = ["demos", "collect", "--episodes", "3", "--out", str(demos), "--sketch-size", "128", "--task-version", "2"]
+    assert main([*argv, "--quiet"]) == 0
+    return demos

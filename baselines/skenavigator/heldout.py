@@ -14,7 +14,7 @@ from pathlib import Path
 
 import torch
 from skena_baselines.skenavigator.model import SkeNavigatorNet
-from skena_baselines.skenavigator.train import Args, DemoEpisodes, imitation_forward, model_config
+from skena_baselines.skenavigator.train import Args, DemoEpisodes, evaluation_outputs, model_config
 
 from skena_bench.errors import UserError
 
@@ -35,11 +35,8 @@ def by_step(run: Path, episodes: int = 100) -> list[dict]:
     config = model_config(args)
     net = SkeNavigatorNet(config)
     net.load_state_dict(saved["parts"]["model"])
-    net.eval()
     demos = DemoEpisodes(args.demos, config, str(args.task_version), args.holdout_episodes)
-    chosen = [demos[i] for i in list(demos.held_out())[:episodes]]
-    with torch.no_grad():
-        outs = [imitation_forward(net, chosen[i : i + 10]) for i in range(0, len(chosen), 10)]
+    outs = evaluation_outputs(net, [demos[i] for i in list(demos.held_out())[:episodes]])
     right = torch.cat([(o.logits.argmax(1) == o.labels) for o in outs]).float()
     labels = torch.cat([o.labels for o in outs])
     step = torch.cat([o.step for o in outs])

@@ -380,7 +380,6 @@ class ImitationOutputs:
     distance: torch.Tensor | None  # (N,) the distance head's metres; None without the head
     true_distance: torch.Tensor | None  # (N,) geodesic metres (NaN where unknown); None if no episode recorded it
     step: torch.Tensor  # (N,) the step's index in its episode
-    lengths: list[int]
 
 
 def imitation_forward(net: SkeNavigatorNet, episodes: list[ImitationEpisode]) -> ImitationOutputs:
@@ -422,7 +421,6 @@ def imitation_forward(net: SkeNavigatorNet, episodes: list[ImitationEpisode]) ->
         distance=None if heads.distance is None else heads.distance[t_index, which],
         true_distance=true_distance,
         step=t_index,
-        lengths=lengths,
     )
 
 
@@ -460,15 +458,21 @@ expert's STOP steps the argmax calls STOP, DAGP's mean goal error (metres) at st
 that long) and over every step, and the distance head's mean absolute error (metres)."""
 
 
-def holdout_metrics(net: SkeNavigatorNet, episodes: list[ImitationEpisode], chunk: int = 16) -> dict[str, float]:
-    """The ``HOLDOUT_FIELDS`` of ``net`` on ``episodes`` (in chunks of ``chunk`` episodes, no gradients)."""
+def evaluation_outputs(
+    net: SkeNavigatorNet, episodes: list[ImitationEpisode], chunk: int = 16
+) -> list[ImitationOutputs]:
+    """``imitation_forward`` over ``episodes`` in chunks of ``chunk`` episodes, in eval mode, no gradients."""
     was_training = net.training
     net.eval()
-    parts = []
     with torch.no_grad():
-        for i in range(0, len(episodes), chunk):
-            parts.append(imitation_forward(net, episodes[i : i + chunk]))
+        parts = [imitation_forward(net, episodes[i : i + chunk]) for i in range(0, len(episodes), chunk)]
     net.train(was_training)
+    return parts
+
+
+def holdout_metrics(net: SkeNavigatorNet, episodes: list[ImitationEpisode], chunk: int = 16) -> dict[str, float]:
+    """The ``HOLDOUT_FIELDS`` of ``net`` on ``episodes`` (in chunks of ``chunk`` episodes, no gradients)."""
+    parts = evaluation_outputs(net, episodes, chunk)
     logits = torch.cat([p.logits for p in parts])
     labels = torch.cat([p.labels for p in parts])
     step = torch.cat([p.step for p in parts])
